@@ -1,0 +1,117 @@
+"""The task catalogue: the data behind every behavioural task.
+
+Each environment family has one JSON file in ``tasks/`` (installed as the package data
+``latent_envs.tasks``) holding its horizon, the state bounds that standardise policy inputs,
+the policy sizes, the thresholds of its terminations and, per task, a reward *specification*.
+The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
+modules; the catalogue only names and parameterises it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass
+from importlib import resources
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+
+NAMESPACE = "latent_envs"
+FAMILY_NAMES = ("mountaincar", "reacher", "hopper", "halfcheetah")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One behavioural task: a reward over the family's features and the feature that ends it."""
+
+    id: str  #: registered Gymnasium id without namespace, e.g. ``"HopperJump-v0"``
+    family: str
+    description: str
+    reward: Mapping[str, Any]
+    terminates_when: str | None  #: name of a boolean feature, or ``None`` (time limit only)
+
+    @property
+    def env_id(self) -> str:
+        """The full Gymnasium id, e.g. ``"latent_envs/HopperJump-v0"``."""
+        return f"{NAMESPACE}/{self.id}"
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """An environment family's catalogue entry."""
+
+    name: str
+    title: str
+    base_env: str
+    max_episode_steps: int
+    observation_low: np.ndarray
+    observation_high: np.ndarray
+    observation_names: tuple[str, ...]
+    policy_sizes: Mapping[str, tuple[int, ...]]
+    parameters: Mapping[str, Any]
+    tasks: Mapping[str, TaskSpec]
+
+    @property
+    def observation_dim(self) -> int:
+        return len(self.observation_low)
+
+
+def _freeze(array: list[float]) -> np.ndarray:
+    out = np.asarray(array, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@functools.cache
+def load_family(name: str) -> FamilySpec:
+    """The catalogue entry of family ``name`` (one of :data:`FAMILY_NAMES`)."""
+    if name not in FAMILY_NAMES:
+        raise ValueError(f"unknown environment family {name!r}; known: {', '.join(FAMILY_NAMES)}")
+    raw = json.loads(resources.files("latent_envs.tasks").joinpath(f"{name}.json").read_text())
+    bounds = raw["observation_bounds"]
+    low, high = _freeze(bounds["low"]), _freeze(bounds["high"])
+    if low.shape != high.shape or not np.all(high > low):
+        raise ValueError(f"tasks/{name}.json: observation bounds must have equal length and high > low")
+    tasks = {
+        task_id: TaskSpec(
+            id=task_id,
+            family=name,
+            description=entry["description"],
+            reward=MappingProxyType(dict(entry["reward"])),
+            terminates_when=entry["terminates_when"],
+        )
+        for task_id, entry in raw["tasks"].items()
+    }
+    return FamilySpec(
+        name=name,
+        title=raw["title"],
+        base_env=raw["base_env"],
+        max_episode_steps=int(raw["max_episode_steps"]),
+        observation_low=low,
+        observation_high=high,
+        observation_names=tuple(bounds["names"]),
+        policy_sizes=MappingProxyType({k: tuple(v) for k, v in raw["policy_sizes"].items()}),
+        parameters=MappingProxyType(dict(raw["parameters"])),
+        tasks=MappingProxyType(tasks),
+    )
+
+
+def all_tasks() -> dict[str, TaskSpec]:
+    """Every task of the catalogue, by its id without namespace."""
+    return {tid: task for fam in FAMILY_NAMES for tid, task in load_family(fam).tasks.items()}
+
+
+def find_task(task_id: str) -> TaskSpec:
+    """Look a task up by ``"HopperJump-v0"``, ``"latent_envs/HopperJump-v0"`` or
+    ``"latent_envs:latent_envs/HopperJump-v0"``."""
+    short = task_id.split(":")[-1].removeprefix(f"{NAMESPACE}/")
+    tasks = all_tasks()
+    if short not in tasks:
+        import difflib
+
+        close = difflib.get_close_matches(short, tasks, n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown task {task_id!r}.{hint} See latent_envs.list_tasks().")
+    return tasks[short]

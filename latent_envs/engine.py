@@ -1,0 +1,223 @@
+"""The batched rollout engine: many policies, full episodes, every task of a family at once.
+
+``evaluate`` runs ``N`` policies for ``episodes`` episodes each. Episode ``j`` of policy ``i``
+starts where ``env.reset(seed=seed + i * episodes + j)`` of the registered Gymnasium env
+starts, and its observations, rewards and terminations are those of that env step for step
+(the physics and the rewards are the same functions, here on a batch). Replay one with::
+
+    env = gym.make(task_id)
+    obs, _ = env.reset(seed=seed + i * episodes + j)
+    net = policy_family(family, size).to_module(policies[i])
+    while True:
+        obs, r, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).detach().numpy())
+        if terminated or truncated:
+            break
+
+Tasks that end on the same condition are scored from one rollout. Mountain Car runs as
+vectorized numpy in cache-sized blocks on a thread pool; the MuJoCo families run on
+``mujoco.batch.Batch`` (its thread pool), with one Python loop over time steps: batched policy
+forward, then one batched physics step of ``frame_skip`` substeps. Finished episodes drop out.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .catalogue import load_family
+from .envs import Task, make_simulator
+from .envs.base import Simulator
+from .policies import MLPPolicyFamily, policy_family
+
+#: episodes per block: Mountain Car blocks keep their policies' weights in cache
+_BLOCK = {"mountaincar": 512}
+_DEFAULT_CHUNK = 1024
+_CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Returns and lengths of ``N`` policies x ``episodes`` episodes, per task.
+
+    ``returns[task_id]`` and ``lengths[task_id]`` are ``(N, episodes)`` arrays; episode ``j`` of
+    policy ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
+    """
+
+    tasks: tuple[str, ...]
+    returns: Mapping[str, np.ndarray]
+    lengths: Mapping[str, np.ndarray]
+    seed: int
+    episodes: int
+
+    def mean_returns(self) -> dict[str, np.ndarray]:
+        """``(N,)`` mean return per policy, per task."""
+        return {t: r.mean(axis=1) for t, r in self.returns.items()}
+
+    def summary(self) -> str:
+        """A plain-text table: per task, the spread of mean returns over policies."""
+        rows = [f"{'task':<28}{'mean':>10}{'std':>10}{'min':>10}{'max':>10}{'mean len':>10}"]
+        for t in self.tasks:
+            r, n = self.returns[t].mean(axis=1), self.lengths[t].mean()
+            rows.append(f"{t:<28}{r.mean():>10.3f}{r.std():>10.3f}{r.min():>10.3f}{r.max():>10.3f}{n:>10.1f}")
+        return "\n".join(rows)
+
+
+def _resolve_tasks(tasks: str | Sequence[str]) -> list[Task]:
+    ids = [tasks] if isinstance(tasks, str) else list(tasks)
+    if not ids:
+        raise ValueError("no tasks given")
+    compiled = [Task.from_id(t) for t in ids]
+    families = {t.spec.family for t in compiled}
+    if len(families) > 1:
+        raise ValueError(f"tasks of one family only, got {sorted(families)}: evaluate each family separately")
+    return compiled
+
+
+def _resolve_policy(family: str, num_params: int, policy: str | MLPPolicyFamily | None) -> MLPPolicyFamily:
+    if isinstance(policy, MLPPolicyFamily):
+        if policy.env_family != family:
+            raise ValueError(f"policy family {policy!r} is for {policy.env_family}, the tasks are {family}")
+        return policy
+    if policy is not None:
+        return policy_family(family, policy)
+    sizes = {name: policy_family(family, name) for name in load_family(family).policy_sizes}
+    matches = [f for f in sizes.values() if f.num_params == num_params]
+    if not matches:
+        known = ", ".join(f"{n}={f.num_params}" for n, f in sizes.items())
+        raise ValueError(f"policies have {num_params} parameters; {family} policy sizes have {known}")
+    return matches[0]
+
+
+def evaluate(
+    tasks: str | Sequence[str],
+    policies: np.ndarray | torch.Tensor,
+    *,
+    policy: str | MLPPolicyFamily | None = None,
+    episodes: int = 1,
+    seed: int = 0,
+    threads: int | None = None,
+    chunk_size: int | None = None,
+    progress: bool | None = None,
+) -> Evaluation:
+    """Evaluate ``policies`` on ``tasks`` for full episodes.
+
+    Args:
+        tasks: a task id or ids of one family (``"MountainCarStandard-v0"``, with or without
+            the ``latent_envs/`` namespace).
+        policies: ``(N, P)`` flat parameter vectors (numpy, torch or a ``np.memmap``; read
+            chunk by chunk).
+        policy: the policy size (``"small"``, ``"medium"``, ``"large"``) or family; by default
+            the size whose parameter count is ``P``.
+        episodes: episodes per policy.
+        seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``.
+        threads: worker threads (default: all CPUs).
+        chunk_size: episodes simulated at once (default: fit in memory and cache).
+        progress: show a progress bar (default: when writing to a terminal).
+
+    Returns:
+        An :class:`Evaluation` with ``(N, episodes)`` returns and lengths per task.
+    """
+    compiled = _resolve_tasks(tasks)
+    family = compiled[0].spec.family
+    spec = load_family(family)
+    if not hasattr(policies, "shape") or len(policies.shape) != 2:
+        raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {getattr(policies, 'shape', None)}")
+    policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
+    policy_fam.check(policies)
+    if episodes < 1 or int(episodes) != episodes:
+        raise ValueError(f"episodes must be a positive integer, got {episodes}")
+    if seed < 0:
+        raise ValueError(f"seed must be non-negative, got {seed}")
+    threads = threads or os.cpu_count() or 1
+    n_policies, total = int(policies.shape[0]), int(policies.shape[0]) * episodes
+
+    groups: dict[str | None, list[Task]] = {}
+    for task in compiled:
+        groups.setdefault(task.spec.terminates_when, []).append(task)
+
+    limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
+    chunk = min(chunk_size or _BLOCK.get(family, _DEFAULT_CHUNK), limit, max(total, 1))
+    starts = range(0, total, chunk)
+    returns = {t.spec.id: np.zeros(total) for t in compiled}
+    lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
+    bar = tqdm(total=total * len(groups), unit="episode", desc=f"evaluate {family}",
+               disable=(not progress) if progress is not None else None, leave=False)
+
+    def run_chunk(sim: Simulator, group: list[Task], start: int) -> None:
+        episode = np.arange(start, min(start + chunk, total))
+        rows = np.asarray(policies[episode[0] // episodes : episode[-1] // episodes + 1], dtype=np.float32)
+        params = torch.from_numpy(np.ascontiguousarray(rows[episode // episodes - episode[0] // episodes]))
+        ret, length = _rollout(sim, policy_fam, params, seed + episode, group, spec.max_episode_steps)
+        for k, task in enumerate(group):
+            returns[task.spec.id][episode] = ret[:, k]
+            lengths[task.spec.id][episode] = length
+        bar.update(len(episode))
+
+    sim = make_simulator(family, chunk, threads)
+    local = threading.local()
+
+    def in_thread(group: list[Task], start: int) -> None:
+        if not hasattr(local, "sim"):
+            local.sim = make_simulator(family, chunk)
+        run_chunk(local.sim, group, start)
+
+    try:
+        for group in groups.values():
+            if sim.concurrent and threads > 1 and len(starts) > 1:
+                with ThreadPoolExecutor(threads) as pool:
+                    list(pool.map(lambda s: in_thread(group, s), starts))
+            else:
+                for s in starts:
+                    run_chunk(sim, group, s)
+    finally:
+        bar.close()
+    shape = (n_policies, episodes)
+    return Evaluation(
+        tasks=tuple(t.spec.id for t in compiled),
+        returns={t: r.reshape(shape) for t, r in returns.items()},
+        lengths={t: n.reshape(shape) for t, n in lengths.items()},
+        seed=seed,
+        episodes=episodes,
+    )
+
+
+def _rollout(
+    sim: Simulator,
+    family: MLPPolicyFamily,
+    params: torch.Tensor,
+    seeds: np.ndarray,
+    tasks: list[Task],
+    horizon: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``len(seeds)`` episodes of tasks sharing one termination; ``(returns (n, k), lengths (n,))``."""
+    n = len(seeds)
+    sim.reset(seeds)
+    active = np.arange(n)
+    layers = family.layers(params)
+    returns = np.zeros((n, len(tasks)))
+    lengths = np.zeros(n, dtype=np.int64)
+    with torch.inference_mode():
+        for _ in range(horizon):
+            obs = torch.from_numpy(sim.observe())
+            actions = family.forward(layers, obs.unsqueeze(1))[:, 0].numpy()
+            features = sim.step(actions)
+            done = tasks[0].terminated(features)
+            for k, task in enumerate(tasks):
+                returns[active, k] += task.reward(features, done)
+            lengths[active] += 1
+            if done.any():
+                keep = ~done
+                active = active[keep]
+                sim.keep(keep)
+                mask = torch.from_numpy(keep)
+                layers = [(w[mask], b[mask]) for w, b in layers]
+                if active.size == 0:
+                    break
+    return returns, lengths

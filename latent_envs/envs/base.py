@@ -1,0 +1,77 @@
+"""What every task env shares: the compiled task (reward + termination) and the simulator protocol.
+
+A family's physics and features are written once as functions over a batch of states.
+:class:`TaskEnv` envs call them with a batch of one; :mod:`latent_envs.engine` drives a
+:class:`Simulator` that calls the same functions on thousands of episodes at once.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+
+from ..catalogue import TaskSpec, find_task, load_family
+from ..rewards import Features, Reward, make_reward
+
+
+@dataclass(frozen=True)
+class Task:
+    """A catalogue task compiled into its vectorized reward and termination."""
+
+    spec: TaskSpec
+    reward: Reward = field(repr=False)
+
+    @classmethod
+    def from_id(cls, task_id: str, family: str | None = None) -> "Task":
+        spec = find_task(task_id)
+        if family is not None and spec.family != family:
+            family_tasks = ", ".join(load_family(family).tasks)
+            raise ValueError(f"task {task_id!r} belongs to {spec.family}, not {family} ({family_tasks})")
+        return cls(spec, make_reward(spec.reward))
+
+    def terminated(self, features: Features) -> np.ndarray:
+        """``(n,)`` bool: the episodes this step ends."""
+        name = self.spec.terminates_when
+        if name is None:
+            return np.zeros(len(next(iter(features.values()))), dtype=bool)
+        return features[name]
+
+    def score(self, features: Features) -> tuple[np.ndarray, np.ndarray]:
+        """``(reward (n,) float64, terminated (n,) bool)`` of one step."""
+        terminated = self.terminated(features)
+        return self.reward(features, terminated), terminated
+
+
+def info_from(features: Features) -> dict[str, Any]:
+    """A step's ``info``: the features of a batch of one as plain Python scalars."""
+    return {k: (v[0].tolist() if v.ndim == 1 else v[0].copy()) for k, v in features.items()}
+
+
+class Simulator(ABC):
+    """``n`` episodes of one family advanced in lock-step; finished ones are dropped.
+
+    Subclasses say whether independent simulators may run in parallel Python threads
+    (``concurrent``: numpy families) or parallelise internally (MuJoCo's thread pool).
+    """
+
+    concurrent: ClassVar[bool] = False
+    family: ClassVar[str]
+
+    @abstractmethod
+    def reset(self, seeds: np.ndarray) -> None:
+        """Start ``len(seeds)`` episodes, episode ``i`` where ``env.reset(seed=seeds[i])`` would."""
+
+    @abstractmethod
+    def observe(self) -> np.ndarray:
+        """``(n_active, S)`` observations of the running episodes."""
+
+    @abstractmethod
+    def step(self, actions: np.ndarray) -> Features:
+        """Apply ``(n_active, A)`` actions; return the step's features of the running episodes."""
+
+    @abstractmethod
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the running episodes where ``mask`` is true."""

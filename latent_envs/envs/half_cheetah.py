@@ -1,0 +1,83 @@
+"""HalfCheetah with four behavioural tasks (Gymnasium's HalfCheetah-v5 dynamics and observation)."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+from ..rewards import Features
+from .mujoco import Memory, MujocoTaskEnv, State
+
+TURN = 2 * np.pi
+
+
+class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
+    """HalfCheetah (planar two-legged runner, 6 actuated joints) with a behavioural task.
+
+    ## Action Space
+    ``Box(-1, 1, (6,), float32)``: torques on the six leg hinges (HalfCheetah-v5).
+
+    ## Observation Space
+    ``Box(-inf, inf, (17,), float64)``: HalfCheetah-v5's ``qpos[1:]`` and ``qvel``.
+
+    ## Rewards
+    ``HalfCheetahForward-v0`` / ``HalfCheetahBackward-v0``: 1 per step while
+    ``x_velocity > 2`` / ``< -2``. ``HalfCheetahFrontflip-v0`` / ``HalfCheetahBackflip-v0``:
+    1 on each step at which the pitch ``rooty`` (``qpos[2]``, a hinge that keeps counting past
+    one turn), measured from its value at reset, completes one more full turn than ever before
+    in the episode, forward (positive, nose down) or backward (negative).
+
+    ## Starting State
+    HalfCheetah-v5's: ``init_qpos`` plus U(-0.1, 0.1), ``init_qvel`` plus 0.1 N(0, 1).
+
+    ## Episode End
+    No termination; truncation at 1000 steps.
+
+    ## Arguments
+    ``task``: a HalfCheetah task id (default ``"HalfCheetahForward-v0"``); other keyword
+    arguments go to Gymnasium's ``HalfCheetahEnv``.
+
+    ## Example
+    ```python
+    import gymnasium as gym
+    import latent_envs
+
+    env = gym.make("latent_envs/HalfCheetahBackflip-v0")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    ```
+    """
+
+    family = "halfcheetah"
+
+    def __init__(self, task: str = "HalfCheetahForward-v0", **kwargs: Any):
+        super().__init__(task, **kwargs)
+
+    @staticmethod
+    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        return np.concatenate([qpos[:, 1:], qvel], axis=1)
+
+    @staticmethod
+    def start_memory(qpos: np.ndarray, qvel: np.ndarray) -> Memory:
+        n = len(qpos)
+        return {"pitch0": qpos[:, 2].copy(), "front_turns": np.zeros(n), "back_turns": np.zeros(n)}
+
+    @staticmethod
+    def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
+        qpos = after["qpos"]
+        turns = (qpos[:, 2] - memory["pitch0"]) / TURN
+        front, back = np.floor(turns), np.floor(-turns)
+        features = {
+            "x_velocity": (qpos[:, 0] - before["qpos"][:, 0]) / params["dt"],
+            "pitch_turns": turns,
+            "new_front_flip": (front > memory["front_turns"]).astype(np.float64),
+            "new_back_flip": (back > memory["back_turns"]).astype(np.float64),
+        }
+        memory = {
+            "pitch0": memory["pitch0"],
+            "front_turns": np.maximum(memory["front_turns"], front),
+            "back_turns": np.maximum(memory["back_turns"], back),
+        }
+        return features, memory

@@ -1,0 +1,79 @@
+"""Hopper with four behavioural tasks (Gymnasium's Hopper-v5 dynamics and observation)."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+
+from ..rewards import Features
+from .mujoco import Memory, MujocoTaskEnv, State
+
+
+class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
+    """Hopper (one-legged robot, 3 actuated joints) with a behavioural task.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``: torques on the thigh, leg and foot hinges (Hopper-v5).
+
+    ## Observation Space
+    ``Box(-inf, inf, (11,), float64)``: Hopper-v5's ``qpos[1:]`` (z, torso angle, 3 joint
+    angles) and ``clip(qvel, -10, 10)``.
+
+    ## Rewards
+    1 per step while the condition holds, else 0 (``x_velocity = dx / dt`` of the torso, as
+    Hopper-v5 computes it): ``HopperForward-v0`` ``x_velocity > 1``; ``HopperBackward-v0``
+    ``x_velocity < -1``; ``HopperStandstill-v0`` ``-0.05 <= x_velocity <= 0.05``;
+    ``HopperJump-v0`` torso ``z > 1.3``.
+
+    ## Starting State
+    Hopper-v5's: ``init_qpos``/``init_qvel`` plus U(-0.005, 0.005) noise.
+
+    ## Episode End
+    Termination: when unhealthy, as Hopper-v5 (z <= 0.7, |torso angle| >= 0.2, or any of
+    ``qpos[2:]``, ``qvel`` outside (-100, 100); ranges in ``tasks/hopper.json``).
+    Truncation: 1000 steps.
+
+    ## Arguments
+    ``task``: a Hopper task id (default ``"HopperForward-v0"``); other keyword arguments go to
+    Gymnasium's ``HopperEnv`` (``render_mode``, ``reset_noise_scale``, ...).
+
+    ## Example
+    ```python
+    import gymnasium as gym
+    import latent_envs
+
+    env = gym.make("latent_envs/HopperJump-v0")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    ```
+    """
+
+    family = "hopper"
+
+    def __init__(self, task: str = "HopperForward-v0", **kwargs: Any):
+        super().__init__(task, **kwargs)
+
+    @staticmethod
+    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        return np.concatenate([qpos[:, 1:], np.clip(qvel, -10, 10)], axis=1)
+
+    @staticmethod
+    def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
+        qpos, qvel = after["qpos"], after["qvel"]
+        z, angle = qpos[:, 1], qpos[:, 2]
+        state = np.concatenate([qpos[:, 2:], qvel], axis=1)
+        (s_lo, s_hi), (z_lo, z_hi), (a_lo, a_hi) = (
+            params["healthy_state_range"], params["healthy_z_range"], params["healthy_angle_range"])
+        healthy = (
+            np.all((s_lo < state) & (state < s_hi), axis=1)
+            & (z_lo < z) & (z < (np.inf if z_hi is None else z_hi))
+            & (a_lo < angle) & (angle < a_hi)
+        )
+        features = {
+            "x_velocity": (qpos[:, 0] - before["qpos"][:, 0]) / params["dt"],
+            "z": z.copy(),
+            "unhealthy": ~healthy,
+        }
+        return features, memory

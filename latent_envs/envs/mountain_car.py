@@ -1,0 +1,173 @@
+"""Mountain Car (continuous) with four behavioural tasks.
+
+The dynamics are Gymnasium's ``MountainCarContinuous-v0`` written once over a batch of cars,
+reproducing its float32/float64 arithmetic so that trajectories are bit-identical to it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+
+from ..catalogue import load_family
+from ..rewards import Features
+from .base import Simulator, Task, info_from
+
+MIN_POSITION, MAX_POSITION, MAX_SPEED, POWER = -1.2, 0.6, 0.07, 0.0015
+FAMILY = "mountaincar"
+
+
+def initial_position(rng: np.random.Generator) -> float:
+    """The starting position Gymnasium draws at reset: U(-0.6, -0.4), velocity 0."""
+    return rng.uniform(low=-0.6, high=-0.4)
+
+
+def dynamics(position: np.ndarray, velocity: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step of ``n`` cars: ``(n,)`` position and velocity, ``(n,)`` float32 action.
+
+    The state is float64 before the first step (as Gymnasium's reset leaves it) and float32
+    after; both are handled, and the result is float32, as in Gymnasium.
+    """
+    clipped = (action < -1.0) | (action > 1.0)
+    slope = np.cos((3 * position).astype(np.float64)) * 0.0025
+    # Gymnasium computes an in-range push in float32 and a clipped one (a Python float) in float64.
+    push = np.where(clipped, np.where(action > 0, POWER, -POWER) - slope,
+                    (action * np.float32(POWER) - slope.astype(np.float32)).astype(np.float64))
+    velocity = np.clip(velocity + push.astype(velocity.dtype), -MAX_SPEED, MAX_SPEED)
+    position = np.clip(position + velocity, MIN_POSITION, MAX_POSITION)
+    velocity = np.where((position == MIN_POSITION) & (velocity < 0), 0, velocity)
+    return position.astype(np.float32), velocity.astype(np.float32)
+
+
+def measure(position: np.ndarray, velocity: np.ndarray, action: np.ndarray, params: dict[str, float]) -> Features:
+    """The features the rewards and terminations of the catalogue read, after a step."""
+    return {
+        "position": position,
+        "velocity": velocity,
+        "height": np.sin(3.0 * position.astype(np.float64)) * 0.45 + 0.55,
+        "action": action.reshape(-1, 1),
+        "at_right_goal": (position >= params["right_goal_position"]) & (velocity >= params["right_goal_velocity"]),
+        "at_left_goal": position <= params["left_goal_position"],
+    }
+
+
+class MountainCarEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Mountain Car (continuous) with a behavioural task.
+
+    ## Description
+    A car in a sinusoidal valley (Moore, 1990) with Gymnasium's ``MountainCarContinuous-v0``
+    physics; the task decides what is rewarded and where the episode ends.
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``: the push. Actions are cast to float32; values outside
+    ``[-1, 1]`` are clipped by the physics, as in Gymnasium.
+
+    ## Observation Space
+    ``Box([-1.2, -0.07], [0.6, 0.07], (2,), float32)``: position and velocity.
+
+    ## Rewards
+    - ``MountainCarStandard-v0``: ``-0.1 a^2`` per step, ``+100`` on reaching ``p >= 0.45``.
+    - ``MountainCarLeft-v0``: the same with the goal on the left hill top, ``p <= -1.1``.
+    - ``MountainCarSpeed-v0``: ``v^2`` per step.
+    - ``MountainCarHeight-v0``: ``h^2`` per step where ``h = 0.45 sin(3p) + 0.55 >= 0.2``.
+
+    ## Starting State
+    Position ``U(-0.6, -0.4)``, velocity 0 (Gymnasium's reset).
+
+    ## Episode End
+    Termination: the right goal (``p >= 0.45`` and ``v >= 0``) for standard, speed and height;
+    the left goal (``p <= -1.1``) for left. Truncation: 999 steps (``gym.make``'s ``TimeLimit``).
+
+    ## Arguments
+    ``task``: a Mountain Car task id (default ``"MountainCarStandard-v0"``); ``render_mode``:
+    ``"human"`` or ``"rgb_array"`` (Gymnasium's renderer).
+
+    ## Example
+    ```python
+    import gymnasium as gym
+    import latent_envs
+
+    env = gym.make("latent_envs/MountainCarSpeed-v0")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    ```
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+
+    def __init__(self, task: str = "MountainCarStandard-v0", render_mode: str | None = None):
+        self.task = Task.from_id(task, FAMILY)
+        self._params = dict(load_family(FAMILY).parameters)
+        self.observation_space = spaces.Box(
+            np.array([MIN_POSITION, -MAX_SPEED], dtype=np.float32),
+            np.array([MAX_POSITION, MAX_SPEED], dtype=np.float32),
+            dtype=np.float32,
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self.render_mode = render_mode
+        self._renderer: Continuous_MountainCarEnv | None = None
+        self._position = self._velocity = np.zeros(1)
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self._position[0], self._velocity[0]], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self._position = np.array([initial_position(self.np_random)])
+        self._velocity = np.zeros(1)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray):
+        action = np.asarray(action, dtype=np.float32).reshape(1)
+        self._position, self._velocity = dynamics(self._position, self._velocity, action)
+        features = measure(self._position, self._velocity, action, self._params)
+        reward, terminated = self.task.score(features)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), float(reward[0]), bool(terminated[0]), False, info_from(features)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
+            return None
+        if self._renderer is None:
+            self._renderer = Continuous_MountainCarEnv(render_mode=self.render_mode)
+        self._renderer.state = self._obs()
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class MountainCarSimulator(Simulator):
+    """Vectorized numpy Mountain Car: ``n`` cars stepped by :func:`dynamics`."""
+
+    concurrent = True
+    family = FAMILY
+
+    def __init__(self) -> None:
+        self._params = dict(load_family(FAMILY).parameters)
+        self.position = self.velocity = np.zeros(0)
+
+    def reset(self, seeds: np.ndarray) -> None:
+        self.position = np.array([initial_position(np.random.default_rng(int(s))) for s in seeds])
+        self.velocity = np.zeros(len(seeds))
+
+    def observe(self) -> np.ndarray:
+        return np.stack([self.position, self.velocity], axis=1).astype(np.float32)
+
+    def step(self, actions: np.ndarray) -> Features:
+        action = np.asarray(actions, dtype=np.float32).reshape(-1)
+        self.position, self.velocity = dynamics(self.position, self.velocity, action)
+        return measure(self.position, self.velocity, action, self._params)
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.position, self.velocity = self.position[mask], self.velocity[mask]

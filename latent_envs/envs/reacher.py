@@ -1,0 +1,92 @@
+"""Reacher with the target removed from the observation and four behavioural tasks."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import mujoco
+import numpy as np
+from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
+
+from ..rewards import Features
+from .mujoco import Memory, MujocoTaskEnv, State
+
+
+class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
+    """Reacher (two-jointed planar arm) with a behavioural task.
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``: torques on the two hinges (Reacher-v5).
+
+    ## Observation Space
+    ``Box(-inf, inf, (6,), float64)``: ``cos q1, cos q2, sin q1, sin q2, omega1, omega2``
+    (Reacher-v5's observation without the target and the fingertip-target vector).
+
+    ## Rewards
+    1 per step while the condition holds, else 0. The fingertip's linear velocity ``v`` is
+    the world-frame velocity of the ``fingertip`` body (as ``mj_objectVelocity`` gives it,
+    from MuJoCo's last substep, when Gymnasium's Reacher reads its fingertip position too);
+    with ``r`` the fingertip's planar offset from the arm's base, the radial velocity is
+    ``v . r / |r|`` and the tangential velocity ``(r x v)_z / |r|`` (positive is
+    counter-clockwise seen from above). ``ReacherSpeed-v0`` ``|v| > 6``;
+    ``ReacherClockwise-v0`` tangential ``< -1``; ``ReacherCounterClockwise-v0`` tangential
+    ``> 1``; ``ReacherRadial-v0`` radial ``> 3``.
+
+    ## Starting State
+    Reacher-v5's (the target is still placed, with its random draws, but is never observed).
+
+    ## Episode End
+    No termination; truncation at 50 steps.
+
+    ## Arguments
+    ``task``: a Reacher task id (default ``"ReacherSpeed-v0"``); other keyword arguments go
+    to Gymnasium's ``ReacherEnv``.
+
+    ## Example
+    ```python
+    import gymnasium as gym
+    import latent_envs
+
+    env = gym.make("latent_envs/ReacherClockwise-v0")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    ```
+    """
+
+    family = "reacher"
+    derived_fields = ("cvel", "xpos", "subtree_com")
+
+    def __init__(self, task: str = "ReacherSpeed-v0", **kwargs: Any):
+        super().__init__(task, **kwargs)
+
+    @classmethod
+    def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
+        tip = model.body("fingertip").id
+        return {
+            **super().feature_params(model, dt),
+            "tip": tip,
+            "root": int(model.body_rootid[tip]),
+            "base": model.body("body0").id,
+        }
+
+    @staticmethod
+    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        theta = qpos[:, :2]
+        return np.concatenate([np.cos(theta), np.sin(theta), qvel[:, :2]], axis=1)
+
+    @staticmethod
+    def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
+        tip, root = params["tip"], params["root"]
+        cvel = after["cvel"][:, tip]  # (n, 6): angular, linear at the root's subtree com
+        pos = after["xpos"][:, tip]
+        offset = pos - after["subtree_com"][:, root]
+        velocity = cvel[:, 3:] - np.cross(offset, cvel[:, :3])  # shifted to the body origin
+        r = (pos - after["xpos"][:, params["base"]])[:, :2]
+        v = velocity[:, :2]
+        radius = np.linalg.norm(r, axis=1)
+        features = {
+            "fingertip_speed": np.linalg.norm(velocity, axis=1),
+            "radial_velocity": np.einsum("ij,ij->i", r, v) / radius,
+            "tangential_velocity": (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]) / radius,
+        }
+        return features, memory
