@@ -13,19 +13,17 @@ starts, and its observations, rewards and terminations are those of that env ste
         if terminated or truncated:
             break
 
-Tasks that end on the same condition are scored from one rollout. Mountain Car runs as
-vectorized numpy in cache-sized blocks on a thread pool; the MuJoCo families run on
-``mujoco.batch.Batch`` (its thread pool), with one Python loop over time steps: batched policy
-forward, then one batched physics step of ``frame_skip`` substeps. Finished episodes drop out.
+Tasks that end on the same condition are scored from one rollout. Episodes run in chunks with
+one Python loop over time steps: a batched policy forward (torch, on its intra-op threads),
+then one batched physics step — vectorized numpy for Mountain Car, ``mujoco.batch.Batch`` of
+``frame_skip`` substeps on MuJoCo's thread pool for the others. Finished episodes drop out.
 """
 
 from __future__ import annotations
 
 import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -36,8 +34,8 @@ from .envs import Task, make_simulator
 from .envs.base import Simulator
 from .policies import MLPPolicyFamily, policy_family
 
-#: episodes per block: Mountain Car blocks keep their policies' weights in cache
-_BLOCK = {"mountaincar": 512}
+#: episodes simulated at once (measured best on 2 cores: benchmarks/rollout_throughput.py)
+_CHUNK = {"mountaincar": 4096}
 _DEFAULT_CHUNK = 1024
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 
@@ -117,7 +115,7 @@ def evaluate(
             the size whose parameter count is ``P``.
         episodes: episodes per policy.
         seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``.
-        threads: worker threads (default: all CPUs).
+        threads: MuJoCo simulation threads (default: all CPUs).
         chunk_size: episodes simulated at once (default: fit in memory and cache).
         progress: show a progress bar (default: when writing to a terminal).
 
@@ -143,39 +141,17 @@ def evaluate(
         groups.setdefault(task.spec.terminates_when, []).append(task)
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
-    chunk = min(chunk_size or _BLOCK.get(family, _DEFAULT_CHUNK), limit, max(total, 1))
-    starts = range(0, total, chunk)
+    capacity = max(1, min(chunk_size or _CHUNK.get(family, _DEFAULT_CHUNK), limit, total))
+    source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
     bar = tqdm(total=total * len(groups), unit="episode", desc=f"evaluate {family}",
                disable=(not progress) if progress is not None else None, leave=False)
-
-    def run_chunk(sim: Simulator, group: list[Task], start: int) -> None:
-        episode = np.arange(start, min(start + chunk, total))
-        rows = np.asarray(policies[episode[0] // episodes : episode[-1] // episodes + 1], dtype=np.float32)
-        params = torch.from_numpy(np.ascontiguousarray(rows[episode // episodes - episode[0] // episodes]))
-        ret, length = _rollout(sim, policy_fam, params, seed + episode, group, spec.max_episode_steps)
-        for k, task in enumerate(group):
-            returns[task.spec.id][episode] = ret[:, k]
-            lengths[task.spec.id][episode] = length
-        bar.update(len(episode))
-
-    sim = make_simulator(family, chunk, threads)
-    local = threading.local()
-
-    def in_thread(group: list[Task], start: int) -> None:
-        if not hasattr(local, "sim"):
-            local.sim = make_simulator(family, chunk)
-        run_chunk(local.sim, group, start)
-
+    sim = make_simulator(family, capacity, threads)
     try:
         for group in groups.values():
-            if sim.concurrent and threads > 1 and len(starts) > 1:
-                with ThreadPoolExecutor(threads) as pool:
-                    list(pool.map(lambda s: in_thread(group, s), starts))
-            else:
-                for s in starts:
-                    run_chunk(sim, group, s)
+            if total:
+                _run(sim, policy_fam, source, episodes, seed, group, spec.max_episode_steps, returns, lengths, bar.update)
     finally:
         bar.close()
     shape = (n_policies, episodes)
@@ -188,36 +164,67 @@ def evaluate(
     )
 
 
-def _rollout(
+def _run(
     sim: Simulator,
     family: MLPPolicyFamily,
-    params: torch.Tensor,
-    seeds: np.ndarray,
+    policies: np.ndarray,
+    episodes: int,
+    seed: int,
     tasks: list[Task],
     horizon: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``len(seeds)`` episodes of tasks sharing one termination; ``(returns (n, k), lengths (n,))``."""
-    n = len(seeds)
-    sim.reset(seeds)
-    active = np.arange(n)
-    layers = family.layers(params)
-    returns = np.zeros((n, len(tasks)))
-    lengths = np.zeros(n, dtype=np.int64)
+    out_returns: dict[str, np.ndarray],
+    out_lengths: dict[str, np.ndarray],
+    on_done: Callable[[int], object],
+) -> None:
+    """Run every episode of tasks sharing one termination through the simulator's slots.
+
+    A slot whose episode ends starts the next queued episode at once; once the queue is
+    empty, the policy forward shrinks to the running slots as they halve.
+    """
+    total, capacity = policies.shape[0] * episodes, sim.capacity
+    params = torch.zeros(capacity, family.num_params)
+    ret = np.zeros((capacity, len(tasks)))
+    steps = np.zeros(capacity, dtype=np.int64)
+    episode_of = np.zeros(capacity, dtype=np.int64)
+    queued = 0
+
+    def launch(slots: np.ndarray) -> None:
+        nonlocal queued
+        eps = np.arange(queued, queued + len(slots))
+        queued += len(slots)
+        params[slots] = torch.from_numpy(np.asarray(policies[eps // episodes], dtype=np.float32))
+        sim.start(slots, seed + eps)
+        ret[slots], steps[slots], episode_of[slots] = 0.0, 0, eps
+
+    active = np.arange(min(capacity, total))
+    launch(active)
+    layers = family.layers(params)  # forward rows: every slot, until the tail compacts them
+    pos = active  # row of each active (sorted) slot in `layers`
+    obs = np.zeros((capacity, family.observation_dim), dtype=np.float32)
     with torch.inference_mode():
-        for _ in range(horizon):
-            obs = torch.from_numpy(sim.observe())
-            actions = family.forward(layers, obs.unsqueeze(1))[:, 0].numpy()
-            features = sim.step(actions)
+        while active.size:
+            if queued == total and active.size <= len(obs) // 2:
+                pos = np.arange(active.size)
+                layers = family.layers(params[torch.from_numpy(active)])
+                obs = obs[: active.size]
+            obs[pos] = sim.observe(active)
+            actions = family.forward(layers, torch.from_numpy(obs).unsqueeze(1))[:, 0].numpy()
+            features = sim.step(active, actions[pos])
             done = tasks[0].terminated(features)
             for k, task in enumerate(tasks):
-                returns[active, k] += task.reward(features, done)
-            lengths[active] += 1
-            if done.any():
-                keep = ~done
-                active = active[keep]
-                sim.keep(keep)
-                mask = torch.from_numpy(keep)
-                layers = [(w[mask], b[mask]) for w, b in layers]
-                if active.size == 0:
-                    break
-    return returns, lengths
+                ret[active, k] += task.reward(features, done)
+            steps[active] += 1
+            finished = done | (steps[active] >= horizon)
+            if not finished.any():
+                continue
+            ended = active[finished]
+            for k, task in enumerate(tasks):
+                out_returns[task.spec.id][episode_of[ended]] = ret[ended, k]
+                out_lengths[task.spec.id][episode_of[ended]] = steps[ended]
+            on_done(ended.size)
+            active, pos = active[~finished], pos[~finished]
+            fresh = ended[: total - queued]
+            if fresh.size:  # before the tail, rows are slots
+                launch(fresh)
+                active = np.sort(np.concatenate([active, fresh]))  # Batch wants sorted ids
+                pos = active

@@ -23,7 +23,7 @@ ENV_CLASSES: dict[str, type[gym.Env]] = {
 def make_simulator(family: str, capacity: int, threads: int = 0) -> Simulator:
     """A batched simulator of ``family`` for up to ``capacity`` episodes at once."""
     if family == "mountaincar":
-        return MountainCarSimulator()
+        return MountainCarSimulator(capacity)
     return MujocoSimulator(ENV_CLASSES[family], capacity, threads)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -51,27 +51,24 @@ def info_from(features: Features) -> dict[str, Any]:
 
 
 class Simulator(ABC):
-    """``n`` episodes of one family advanced in lock-step; finished ones are dropped.
+    """A fixed number of episode *slots* of one family, stepped together.
 
-    Subclasses say whether independent simulators may run in parallel Python threads
-    (``concurrent``: numpy families) or parallelise internally (MuJoCo's thread pool).
+    The engine starts an episode in a free slot as soon as another ends (continuous batching),
+    so the batch stays full until the queue of episodes runs dry. Every call names the slots
+    it acts on; ``slots`` is an int array of distinct slot indices.
     """
 
-    concurrent: ClassVar[bool] = False
-    family: ClassVar[str]
+    family: str
+    capacity: int
 
     @abstractmethod
-    def reset(self, seeds: np.ndarray) -> None:
-        """Start ``len(seeds)`` episodes, episode ``i`` where ``env.reset(seed=seeds[i])`` would."""
+    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+        """Begin an episode in each slot, slot ``k`` where ``env.reset(seed=seeds[k])`` would."""
 
     @abstractmethod
-    def observe(self) -> np.ndarray:
-        """``(n_active, S)`` observations of the running episodes."""
+    def observe(self, slots: np.ndarray) -> np.ndarray:
+        """``(len(slots), S)`` observations."""
 
     @abstractmethod
-    def step(self, actions: np.ndarray) -> Features:
-        """Apply ``(n_active, A)`` actions; return the step's features of the running episodes."""
-
-    @abstractmethod
-    def keep(self, mask: np.ndarray) -> None:
-        """Keep only the running episodes where ``mask`` is true."""
+    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
+        """Apply ``(len(slots), A)`` actions; return the step's features of those slots."""

@@ -148,26 +148,33 @@ class MountainCarEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 class MountainCarSimulator(Simulator):
-    """Vectorized numpy Mountain Car: ``n`` cars stepped by :func:`dynamics`."""
+    """Vectorized numpy Mountain Car: ``capacity`` cars stepped by :func:`dynamics`."""
 
-    concurrent = True
     family = FAMILY
 
-    def __init__(self) -> None:
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
         self._params = dict(load_family(FAMILY).parameters)
-        self.position = self.velocity = np.zeros(0)
+        # Gymnasium's state is float64 until the first step, float32 after: keep both.
+        self._start = np.zeros(capacity)
+        self._fresh = np.zeros(capacity, dtype=bool)
+        self._position = np.zeros(capacity, dtype=np.float32)
+        self._velocity = np.zeros(capacity, dtype=np.float32)
 
-    def reset(self, seeds: np.ndarray) -> None:
-        self.position = np.array([initial_position(np.random.default_rng(int(s))) for s in seeds])
-        self.velocity = np.zeros(len(seeds))
+    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+        self._start[slots] = [initial_position(np.random.default_rng(int(s))) for s in seeds]
+        self._fresh[slots] = True
 
-    def observe(self) -> np.ndarray:
-        return np.stack([self.position, self.velocity], axis=1).astype(np.float32)
+    def observe(self, slots: np.ndarray) -> np.ndarray:
+        position = np.where(self._fresh[slots], self._start[slots], self._position[slots])
+        return np.stack([position, np.where(self._fresh[slots], 0.0, self._velocity[slots])], axis=1).astype(np.float32)
 
-    def step(self, actions: np.ndarray) -> Features:
+    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
         action = np.asarray(actions, dtype=np.float32).reshape(-1)
-        self.position, self.velocity = dynamics(self.position, self.velocity, action)
-        return measure(self.position, self.velocity, action, self._params)
-
-    def keep(self, mask: np.ndarray) -> None:
-        self.position, self.velocity = self.position[mask], self.velocity[mask]
+        fresh = self._fresh[slots]
+        position, velocity = dynamics(self._position[slots], self._velocity[slots], action)
+        if fresh.any():
+            position[fresh], velocity[fresh] = dynamics(self._start[slots[fresh]], np.zeros(fresh.sum()), action[fresh])
+            self._fresh[slots[fresh]] = False
+        self._position[slots], self._velocity[slots] = position, velocity
+        return measure(position, velocity, action, self._params)

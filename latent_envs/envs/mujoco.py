@@ -85,53 +85,45 @@ class MujocoTaskEnv:
 
 
 class MujocoSimulator(Simulator):
-    """Episodes of a :class:`MujocoTaskEnv` family on one ``mujoco.batch.Batch``.
+    """Episode slots of a :class:`MujocoTaskEnv` family on one ``mujoco.batch.Batch``.
 
-    Initial states come from a reference env's own ``reset(seed=...)``, so episode ``i``
-    starts exactly where ``env.reset(seed=seeds[i])`` does.
+    Initial states come from a reference env's own ``reset(seed=...)``, so an episode starts
+    exactly where ``env.reset(seed=...)`` does.
     """
 
     def __init__(self, env_cls: type[MujocoTaskEnv], capacity: int, threads: int = 0):
         self.env_cls = env_cls
         self.family = env_cls.family
-        first_task = next(iter(load_family(env_cls.family).tasks))
-        self._env = env_cls(first_task)
+        self.capacity = capacity
+        self._env = env_cls(next(iter(load_family(env_cls.family).tasks)))
         self._params = env_cls.feature_params(self._env.model, self._env.dt)
         self._batch = mujoco.batch.Batch(self._env.model, capacity, nthread=threads)
-        self._fields = {name: self._batch.bind(name) for name in ("qpos", "qvel", "ctrl", *env_cls.derived_fields)}
-        self.capacity = capacity
-        self._active = np.arange(0)
+        self._names = ("qpos", "qvel", *env_cls.derived_fields)
+        self._fields = {name: self._batch.bind(name) for name in (*self._names, "ctrl")}
         self._memory: Memory = {}
 
-    def reset(self, seeds: np.ndarray) -> None:
-        n = len(seeds)
-        if n > self.capacity:
-            raise ValueError(f"{n} episodes exceed the simulator's capacity {self.capacity}")
-        self._active = np.arange(n)
-        self._batch.reset(ids=self._active, stage=mujoco.mjtStage.mjSTAGE_NONE)
-        qpos, qvel = self._fields["qpos"], self._fields["qvel"]
-        data = self._env.unwrapped.data
-        for i, seed in enumerate(seeds):
+    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+        self._batch.reset(ids=slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        qpos, qvel, data = self._fields["qpos"], self._fields["qvel"], self._env.data
+        for slot, seed in zip(slots, seeds):
             self._env.reset(seed=int(seed))
-            qpos[i], qvel[i] = data.qpos, data.qvel
-        self._memory = self.env_cls.start_memory(qpos[:n], qvel[:n])
+            qpos[slot], qvel[slot] = data.qpos, data.qvel
+        fresh = self.env_cls.start_memory(qpos[slots], qvel[slots])
+        for name, value in fresh.items():
+            if name not in self._memory:
+                self._memory[name] = np.zeros((self.capacity, *value.shape[1:]), dtype=value.dtype)
+            self._memory[name][slots] = value
 
-    def _state(self) -> dict[str, np.ndarray]:
-        a = self._active
-        return {name: self._fields[name][a] for name in ("qpos", "qvel", *self.env_cls.derived_fields)}
+    def observe(self, slots: np.ndarray) -> np.ndarray:
+        return self.env_cls.observe(self._fields["qpos"][slots], self._fields["qvel"][slots])
 
-    def observe(self) -> np.ndarray:
-        a = self._active
-        return self.env_cls.observe(self._fields["qpos"][a], self._fields["qvel"][a])
-
-    def step(self, actions: np.ndarray) -> Features:
-        a = self._active
-        before = {"qpos": self._fields["qpos"][a]}
-        self._fields["ctrl"][a] = actions
-        self._batch.step(ids=a, nstep=self._env.frame_skip)
-        features, self._memory = self.env_cls.measure(before, self._state(), self._memory, self._params)
+    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
+        before = {"qpos": self._fields["qpos"][slots]}
+        self._fields["ctrl"][slots] = actions
+        self._batch.step(ids=slots, nstep=self._env.frame_skip)
+        after = {name: self._fields[name][slots] for name in self._names}
+        memory = {name: value[slots] for name, value in self._memory.items()}
+        features, memory = self.env_cls.measure(before, after, memory, self._params)
+        for name, value in memory.items():
+            self._memory[name][slots] = value
         return features
-
-    def keep(self, mask: np.ndarray) -> None:
-        self._active = self._active[mask]
-        self._memory = {k: v[mask] for k, v in self._memory.items()}
