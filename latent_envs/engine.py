@@ -13,7 +13,8 @@ starts, and its observations, rewards and terminations are those of that env ste
         if terminated or truncated:
             break
 
-Tasks that end on the same condition are scored from one rollout. Episodes run in chunks with
+All tasks are scored from one rollout: an episode runs until every task's termination has
+fired (or the time limit), each task counting only its own part. Episodes run in chunks with
 one Python loop over time steps: a batched policy forward (torch, on its intra-op threads),
 then one batched physics step — vectorized numpy for Mountain Car, ``mujoco.batch.Batch`` of
 ``frame_skip`` substeps on MuJoCo's thread pool for the others. Finished episodes drop out.
@@ -135,25 +136,18 @@ def evaluate(
         raise ValueError(f"seed must be non-negative, got {seed}")
     threads = threads or os.cpu_count() or 1
     n_policies, total = int(policies.shape[0]), int(policies.shape[0]) * episodes
-
-    groups: dict[str | None, list[Task]] = {}
-    for task in compiled:
-        groups.setdefault(task.spec.terminates_when, []).append(task)
+    if total == 0:
+        raise ValueError("no policies to evaluate (N = 0)")
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
     capacity = max(1, min(chunk_size or _CHUNK.get(family, _DEFAULT_CHUNK), limit, total))
     source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
-    bar = tqdm(total=total * len(groups), unit="episode", desc=f"evaluate {family}",
-               disable=(not progress) if progress is not None else None, leave=False)
-    sim = make_simulator(family, capacity, threads)
-    try:
-        for group in groups.values():
-            if total:
-                _run(sim, policy_fam, source, episodes, seed, group, spec.max_episode_steps, returns, lengths, bar.update)
-    finally:
-        bar.close()
+    with tqdm(total=total, unit="episode", desc=f"evaluate {family}", leave=False,
+              disable=(not progress) if progress is not None else None) as bar:
+        sim = make_simulator(family, capacity, threads)
+        _run(sim, policy_fam, source, episodes, seed, compiled, spec.max_episode_steps, returns, lengths, bar.update)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
@@ -176,15 +170,21 @@ def _run(
     out_lengths: dict[str, np.ndarray],
     on_done: Callable[[int], object],
 ) -> None:
-    """Run every episode of tasks sharing one termination through the simulator's slots.
+    """Run every episode through the simulator's slots, scoring all ``tasks`` at once.
 
+    Tasks that end on the same condition form a group; an episode runs until every group has
+    ended (or the horizon), each task counting reward only while its group runs, so the tasks
+    share one trajectory exactly as separate Gymnasium episodes from the same reset would.
     A slot whose episode ends starts the next queued episode at once; once the queue is
     empty, the policy forward shrinks to the running slots as they halve.
     """
+    ends = list(dict.fromkeys(t.spec.terminates_when for t in tasks))
+    group = np.array([ends.index(t.spec.terminates_when) for t in tasks])
     total, capacity = policies.shape[0] * episodes, sim.capacity
     params = torch.zeros(capacity, family.num_params)
     ret = np.zeros((capacity, len(tasks)))
-    steps = np.zeros(capacity, dtype=np.int64)
+    running = np.zeros((capacity, len(ends)), dtype=bool)  # which groups are still running
+    steps = np.zeros((capacity, len(ends)), dtype=np.int64)
     episode_of = np.zeros(capacity, dtype=np.int64)
     queued = 0
 
@@ -194,7 +194,7 @@ def _run(
         queued += len(slots)
         params[slots] = torch.from_numpy(np.asarray(policies[eps // episodes], dtype=np.float32))
         sim.start(slots, seed + eps)
-        ret[slots], steps[slots], episode_of[slots] = 0.0, 0, eps
+        ret[slots], steps[slots], running[slots], episode_of[slots] = 0.0, 0, True, eps
 
     active = np.arange(min(capacity, total))
     launch(active)
@@ -207,20 +207,31 @@ def _run(
                 pos = np.arange(active.size)
                 layers = family.layers(params[torch.from_numpy(active)])
                 obs = obs[: active.size]
-            obs[pos] = sim.observe(active)
+            # A full batch is indexed by a slice: views instead of gathers and scatters.
+            sel: np.ndarray | slice = slice(None) if active.size == capacity else active
+            row: np.ndarray | slice = slice(None) if pos is active and active.size == capacity else pos
+            obs[row] = sim.observe(sel)
             actions = family.forward(layers, torch.from_numpy(obs).unsqueeze(1))[:, 0].numpy()
-            features = sim.step(active, actions[pos])
-            done = tasks[0].terminated(features)
+            features = sim.step(sel, actions[row])
+            live = running[sel]
+            done = np.zeros_like(live)
+            for g, end in enumerate(ends):
+                if end is not None:
+                    done[:, g] = features[end] & live[:, g]
             for k, task in enumerate(tasks):
-                ret[active, k] += task.reward(features, done)
-            steps[active] += 1
-            finished = done | (steps[active] >= horizon)
+                g = group[k]
+                reward = task.reward(features, done[:, g])
+                ret[sel, k] += reward if live[:, g].all() else np.where(live[:, g], reward, 0.0)
+            steps[sel] += live
+            live &= ~done
+            running[sel] = live
+            finished = ~live.any(axis=1) | (steps[sel].max(axis=1) >= horizon)
             if not finished.any():
                 continue
             ended = active[finished]
             for k, task in enumerate(tasks):
                 out_returns[task.spec.id][episode_of[ended]] = ret[ended, k]
-                out_lengths[task.spec.id][episode_of[ended]] = steps[ended]
+                out_lengths[task.spec.id][episode_of[ended]] = steps[ended, group[k]]
             on_done(ended.size)
             active, pos = active[~finished], pos[~finished]
             fresh = ended[: total - queued]

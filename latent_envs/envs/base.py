@@ -16,6 +16,8 @@ import numpy as np
 from ..catalogue import TaskSpec, find_task, load_family
 from ..rewards import Features, Reward, make_reward
 
+Slots = np.ndarray | slice
+
 
 @dataclass(frozen=True)
 class Task:
@@ -55,20 +57,20 @@ class Simulator(ABC):
 
     The engine starts an episode in a free slot as soon as another ends (continuous batching),
     so the batch stays full until the queue of episodes runs dry. Every call names the slots
-    it acts on; ``slots`` is an int array of distinct slot indices.
+    it acts on: a sorted int array of distinct slot indices, or ``slice(None)`` for all.
     """
 
     family: str
     capacity: int
 
     @abstractmethod
-    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+    def start(self, slots: Slots, seeds: np.ndarray) -> None:
         """Begin an episode in each slot, slot ``k`` where ``env.reset(seed=seeds[k])`` would."""
 
     @abstractmethod
-    def observe(self, slots: np.ndarray) -> np.ndarray:
+    def observe(self, slots: Slots) -> np.ndarray:
         """``(len(slots), S)`` observations."""
 
     @abstractmethod
-    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
+    def step(self, slots: Slots, actions: np.ndarray) -> Features:
         """Apply ``(len(slots), A)`` actions; return the step's features of those slots."""

@@ -15,7 +15,7 @@ from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_Mo
 
 from ..catalogue import load_family
 from ..rewards import Features
-from .base import Simulator, Task, info_from
+from .base import Simulator, Slots, Task, info_from
 
 MIN_POSITION, MAX_POSITION, MAX_SPEED, POWER = -1.2, 0.6, 0.07, 0.0015
 FAMILY = "mountaincar"
@@ -161,20 +161,22 @@ class MountainCarSimulator(Simulator):
         self._position = np.zeros(capacity, dtype=np.float32)
         self._velocity = np.zeros(capacity, dtype=np.float32)
 
-    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+    def start(self, slots: Slots, seeds: np.ndarray) -> None:
         self._start[slots] = [initial_position(np.random.default_rng(int(s))) for s in seeds]
         self._fresh[slots] = True
 
-    def observe(self, slots: np.ndarray) -> np.ndarray:
-        position = np.where(self._fresh[slots], self._start[slots], self._position[slots])
-        return np.stack([position, np.where(self._fresh[slots], 0.0, self._velocity[slots])], axis=1).astype(np.float32)
+    def observe(self, slots: Slots) -> np.ndarray:
+        fresh = self._fresh[slots]
+        position = np.where(fresh, self._start[slots], self._position[slots])
+        return np.stack([position, np.where(fresh, 0.0, self._velocity[slots])], axis=1).astype(np.float32)
 
-    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
+    def step(self, slots: Slots, actions: np.ndarray) -> Features:
         action = np.asarray(actions, dtype=np.float32).reshape(-1)
         fresh = self._fresh[slots]
         position, velocity = dynamics(self._position[slots], self._velocity[slots], action)
         if fresh.any():
-            position[fresh], velocity[fresh] = dynamics(self._start[slots[fresh]], np.zeros(fresh.sum()), action[fresh])
-            self._fresh[slots[fresh]] = False
+            where = np.flatnonzero(fresh)
+            position[where], velocity[where] = dynamics(self._start[slots][where], np.zeros(where.size), action[where])
+            self._fresh[slots] = False
         self._position[slots], self._velocity[slots] = position, velocity
         return measure(position, velocity, action, self._params)

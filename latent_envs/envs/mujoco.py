@@ -19,7 +19,7 @@ from gymnasium import spaces, utils
 
 from ..catalogue import load_family
 from ..rewards import Features
-from .base import Simulator, Task, info_from
+from .base import Simulator, Slots, Task, info_from
 
 State = Mapping[str, np.ndarray]  # "qpos" (n, nq), "qvel" (n, nv) and the family's derived fields
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps
@@ -102,7 +102,8 @@ class MujocoSimulator(Simulator):
         self._fields = {name: self._batch.bind(name) for name in (*self._names, "ctrl")}
         self._memory: Memory = {}
 
-    def start(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+    def start(self, slots: Slots, seeds: np.ndarray) -> None:
+        slots = np.arange(self.capacity)[slots]
         self._batch.reset(ids=slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
         qpos, qvel, data = self._fields["qpos"], self._fields["qvel"], self._env.data
         for slot, seed in zip(slots, seeds):
@@ -114,13 +115,13 @@ class MujocoSimulator(Simulator):
                 self._memory[name] = np.zeros((self.capacity, *value.shape[1:]), dtype=value.dtype)
             self._memory[name][slots] = value
 
-    def observe(self, slots: np.ndarray) -> np.ndarray:
+    def observe(self, slots: Slots) -> np.ndarray:
         return self.env_cls.observe(self._fields["qpos"][slots], self._fields["qvel"][slots])
 
-    def step(self, slots: np.ndarray, actions: np.ndarray) -> Features:
-        before = {"qpos": self._fields["qpos"][slots]}
+    def step(self, slots: Slots, actions: np.ndarray) -> Features:
+        before = {"qpos": self._fields["qpos"][slots].copy()}
         self._fields["ctrl"][slots] = actions
-        self._batch.step(ids=slots, nstep=self._env.frame_skip)
+        self._batch.step(ids=None if isinstance(slots, slice) else slots, nstep=self._env.frame_skip)
         after = {name: self._fields[name][slots] for name in self._names}
         memory = {name: value[slots] for name, value in self._memory.items()}
         features, memory = self.env_cls.measure(before, after, memory, self._params)

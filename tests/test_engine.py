@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+import torch
+
+import latent_envs
+
+
+def test_same_seed_same_result_other_seed_other_starts(medium_policies):
+    p = medium_policies["hopper"]
+    a = latent_envs.evaluate("HopperForward-v0", p, episodes=2, seed=5)
+    b = latent_envs.evaluate("HopperForward-v0", p, episodes=2, seed=5)
+    c = latent_envs.evaluate("HopperForward-v0", p, episodes=2, seed=6)
+    np.testing.assert_array_equal(a.returns["HopperForward-v0"], b.returns["HopperForward-v0"])
+    np.testing.assert_array_equal(a.lengths["HopperForward-v0"], b.lengths["HopperForward-v0"])
+    assert not np.array_equal(a.lengths["HopperForward-v0"], c.lengths["HopperForward-v0"])
+
+
+def test_episode_j_of_policy_i_uses_seed_plus_i_times_episodes_plus_j(medium_policies):
+    p = medium_policies["mountaincar"]
+    grid = latent_envs.evaluate("MountainCarStandard-v0", p[:3], episodes=4, seed=100)
+    for i in range(3):
+        for j in range(4):
+            one = latent_envs.evaluate("MountainCarStandard-v0", p[i : i + 1], seed=100 + i * 4 + j)
+            assert one.returns["MountainCarStandard-v0"][0, 0] == grid.returns["MountainCarStandard-v0"][i, j]
+
+
+@pytest.mark.parametrize("family", latent_envs.FAMILY_NAMES)
+def test_results_do_not_depend_on_batching_or_task_grouping(family):
+    policies = latent_envs.policy_family(family, "medium").init(3, range(12))
+    tasks = latent_envs.list_tasks(family)
+    together = latent_envs.evaluate(tasks, policies, seed=2)
+    for task in tasks:
+        tid = latent_envs.find_task(task).id
+        alone = latent_envs.evaluate(task, policies, seed=2, chunk_size=5)
+        np.testing.assert_array_equal(alone.returns[tid], together.returns[tid])
+        np.testing.assert_array_equal(alone.lengths[tid], together.lengths[tid])
+
+
+def test_torch_numpy_and_memmap_inputs_agree(tmp_path, medium_policies):
+    p = medium_policies["reacher"]
+    mm = np.lib.format.open_memmap(tmp_path / "p.npy", mode="w+", dtype=np.float32, shape=p.shape)
+    mm[:] = p
+    results = [latent_envs.evaluate("ReacherSpeed-v0", x).returns["ReacherSpeed-v0"]
+               for x in (p, torch.from_numpy(p), mm)]
+    np.testing.assert_array_equal(results[0], results[1])
+    np.testing.assert_array_equal(results[0], results[2])
+
+
+def test_random_policies_spread_over_mountain_car_tasks():
+    fam = latent_envs.policy_family("mountaincar", "medium")
+    result = latent_envs.evaluate(latent_envs.list_tasks("mountaincar"), fam.init(0, range(300)))
+    standard = result.returns["MountainCarStandard-v0"][:, 0]
+    assert standard.max() > 90 and standard.min() < -90  # some reach the goal, some saturate
+    assert (result.lengths["MountainCarStandard-v0"] <= 999).all()
+    assert "MountainCarHeight-v0" in result.summary()
+
+
+def test_bad_inputs_fail_before_simulating(medium_policies):
+    p = medium_policies["mountaincar"]
+    with pytest.raises(ValueError, match="unknown task"):
+        latent_envs.evaluate("MountainCarFast-v0", p)
+    with pytest.raises(ValueError, match="one family only"):
+        latent_envs.evaluate(["MountainCarStandard-v0", "HopperJump-v0"], p)
+    with pytest.raises(ValueError, match="1184 parameters; mountaincar policy sizes have small=17, medium=1185"):
+        latent_envs.evaluate("MountainCarStandard-v0", p[:, :-1])
+    with pytest.raises(ValueError, match=r"\(N, P\) array"):
+        latent_envs.evaluate("MountainCarStandard-v0", p[0])
+    bad = p.copy()
+    bad[1, 0] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        latent_envs.evaluate("MountainCarStandard-v0", bad)
+    with pytest.raises(ValueError, match="is for hopper"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, policy=latent_envs.policy_family("hopper"))
+    with pytest.raises(ValueError, match="shape \\(N, 17\\)"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, policy="small")
+    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, episodes=0)
+    with pytest.raises(ValueError, match="N = 0"):
+        latent_envs.evaluate("MountainCarStandard-v0", p[:0])

@@ -1,0 +1,133 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import latent_envs
+from latent_envs.envs import Task, make_simulator
+
+ALL_TASKS = latent_envs.list_tasks()
+FAMILIES = latent_envs.FAMILY_NAMES
+
+
+def test_sixteen_tasks_are_registered_and_listed():
+    assert len(ALL_TASKS) == 16
+    assert all(t.startswith("latent_envs/") and t in gym.registry for t in ALL_TASKS)
+    assert latent_envs.list_tasks("reacher") == [
+        "latent_envs/ReacherSpeed-v0", "latent_envs/ReacherClockwise-v0",
+        "latent_envs/ReacherCounterClockwise-v0", "latent_envs/ReacherRadial-v0"]
+
+
+def test_registration_is_idempotent():
+    before = len(gym.registry)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        latent_envs.register_tasks()
+    assert len(gym.registry) == before
+
+
+@pytest.mark.parametrize("task_id", ALL_TASKS)
+def test_env_checkers_pass(task_id):
+    env = gym.make(task_id)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+    spec = latent_envs.find_task(task_id)
+    assert env.spec.max_episode_steps == latent_envs.load_family(spec.family).max_episode_steps
+    env.close()
+
+
+def test_module_prefixed_id_and_spawned_workers_find_the_tasks():
+    env = gym.make("latent_envs:latent_envs/HopperJump-v0")
+    assert env.unwrapped.task.spec.id == "HopperJump-v0"
+    vec = gym.make_vec("latent_envs:latent_envs/MountainCarLeft-v0", num_envs=2,
+                       vectorization_mode="async", vector_kwargs={"context": "spawn"})
+    obs, _ = vec.reset(seed=0)
+    assert obs.shape == (2, 2)
+    vec.close()
+
+
+def test_unknown_task_names_close_matches():
+    with pytest.raises(ValueError, match="Did you mean HopperJump-v0"):
+        latent_envs.find_task("HoperJump-v0")
+    with pytest.raises(ValueError, match="belongs to hopper, not reacher"):
+        Task.from_id("HopperJump-v0", "reacher")
+
+
+def test_mountain_car_standard_is_gymnasiums_mountain_car_bit_for_bit():
+    ref = gym.make("MountainCarContinuous-v0")
+    ours = gym.make("latent_envs/MountainCarStandard-v0")
+    for trial in range(6):
+        a, _ = ref.reset(seed=trial)
+        b, _ = ours.reset(seed=trial)
+        assert np.array_equal(a, b)
+        rng = np.random.default_rng(trial)
+        actions = rng.uniform(-1.5, 1.5, (999, 1)).astype(np.float32)  # out-of-range pushes too
+        if trial % 2:  # smooth pushes, which reach the goal
+            actions = np.tanh(np.cumsum(actions, axis=0) * 3).astype(np.float32)
+        for action in actions:
+            ra, rb = ref.step(action), ours.step(action)
+            assert np.array_equal(ra[0], rb[0]) and ra[1:4] == rb[1:4]
+            if ra[2] or ra[3]:
+                break
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_simulator_equals_gymnasium_env_step_for_step(family):
+    """Same resets, same actions: observations, every task's reward and termination agree exactly."""
+    tasks = [Task.from_id(t) for t in latent_envs.load_family(family).tasks]
+    n, seeds = 5, np.arange(40, 45)
+    sim = make_simulator(family, capacity=8, threads=2)
+    slots = np.array([0, 2, 3, 6, 7])  # not all slots: exercises the indexed path
+    sim.start(slots, seeds)
+    envs = [[gym.make(t.spec.env_id).unwrapped for t in tasks] for _ in range(n)]
+    for row, seed in zip(envs, seeds):
+        for env in row:
+            env.reset(seed=int(seed))
+    rng = np.random.default_rng(0)
+    running = np.ones(n, dtype=bool)
+    for _ in range(120):
+        idx = np.flatnonzero(running)
+        obs = sim.observe(slots[idx])
+        actions = rng.uniform(-1, 1, (idx.size, envs[0][0].action_space.shape[0])).astype(np.float32)
+        features = sim.step(slots[idx], actions)
+        for k, i in enumerate(idx):
+            for j, (task, env) in enumerate(zip(tasks, envs[i])):
+                assert np.array_equal(obs[k], env._get_obs() if family != "mountaincar" else env._obs())
+                o, r, term, trunc, info = env.step(actions[k])
+                done = task.terminated(features)[k]
+                assert r == task.reward(features, task.terminated(features))[k]
+                assert term == done
+                for name, value in info.items():
+                    assert np.array_equal(features[name][k], value), name
+        ended = np.array([envs[i][0].task.terminated({k: v[[n_]] for k, v in features.items()})[0]
+                          for n_, i in enumerate(idx)])
+        running[idx[ended]] = False
+        if not running.any():
+            break
+
+
+@pytest.mark.parametrize("task_id", ALL_TASKS)
+def test_evaluate_equals_replaying_the_policy_in_the_gymnasium_env(task_id, medium_policies):
+    family = latent_envs.find_task(task_id).family
+    policies = medium_policies[family][:3]
+    seed, episodes = 11, 2
+    result = latent_envs.evaluate(task_id, policies, episodes=episodes, seed=seed)
+    fam = latent_envs.policy_family(family, "medium")
+    env = gym.make(task_id)
+    for i in range(len(policies)):
+        net = fam.to_module(policies[i])
+        for j in range(episodes):
+            obs, _ = env.reset(seed=seed + i * episodes + j)
+            total, steps = 0.0, 0
+            with torch.no_grad():
+                while True:
+                    obs, r, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).numpy())
+                    total, steps = total + r, steps + 1
+                    if terminated or truncated:
+                        break
+            assert result.returns[latent_envs.find_task(task_id).id][i, j] == pytest.approx(total, abs=1e-9)
+            assert result.lengths[latent_envs.find_task(task_id).id][i, j] == steps
