@@ -22,9 +22,10 @@ then one batched physics step — vectorized numpy for Mountain Car, ``mujoco.ba
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -147,7 +148,10 @@ def evaluate(
     with tqdm(total=total, unit="episode", desc=f"evaluate {family}", leave=False,
               disable=(not progress) if progress is not None else None) as bar:
         sim = make_simulator(family, capacity, threads)
-        _run(sim, policy_fam, source, episodes, seed, compiled, spec.max_episode_steps, returns, lengths, bar.update)
+        # MuJoCo's threads and torch's spinning OpenMP workers would fight over the cores:
+        # MuJoCo families run the (cheap) policy forward on one torch thread.
+        with _torch_threads(torch.get_num_threads() if family == "mountaincar" else 1):
+            _run(sim, policy_fam, source, episodes, seed, compiled, spec.max_episode_steps, returns, lengths, bar.update)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
@@ -156,6 +160,16 @@ def evaluate(
         seed=seed,
         episodes=episodes,
     )
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _run(

@@ -54,9 +54,12 @@ def mc_height(position: float) -> float:
     return 0.45 * np.sin(3.0 * position) + 0.55
 
 
+@pytest.mark.parametrize("gain", [1.0, 0.8])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_mountaincar_standard_pump_reaches_right_goal(seed):
-    steps = run_mc("MountainCarStandard-v0", pump, seed)
+def test_mountaincar_standard_pump_reaches_right_goal(seed, gain):
+    # Full-effort pumping (gain 1) needs ~106 steps, so it pays more than 10 in action cost and
+    # its return is 100 - 0.1 * steps < 90; pumping at 0.8 reaches the goal more cheaply (> 90).
+    steps = run_mc("MountainCarStandard-v0", lambda obs: gain * pump(obs), seed)
     *body, (a, r, term, trunc, info) = steps
     assert term and not trunc
     assert len(steps) < 999
@@ -65,7 +68,12 @@ def test_mountaincar_standard_pump_reaches_right_goal(seed):
     for a_k, r_k, term_k, trunc_k, info_k in body:
         assert not term_k and not trunc_k and not info_k["at_right_goal"]
         assert r_k == pytest.approx(-0.1 * a_k**2)
-    assert sum(s[1] for s in steps) > 90
+    total = sum(s[1] for s in steps)
+    assert total == pytest.approx(100.0 - 0.1 * sum(s[0] ** 2 for s in steps))
+    if gain == 1.0:
+        assert total == pytest.approx(100.0 - 0.1 * len(steps)) and 85 < total < 90
+    else:
+        assert total > 90
 
 
 @pytest.mark.parametrize("task", ["MountainCarSpeed-v0", "MountainCarHeight-v0"])
@@ -138,6 +146,20 @@ def test_mountaincar_left_right_hill_is_not_a_goal(seed):
     assert len(steps) == 999 and steps[-1][3] and not any(s[2] for s in steps)
     assert max(s[1] for s in steps) <= 0.0
     assert min(s[4]["position"] for s in steps) > -1.1
+    # the right goal also needs v >= 0: rolling back down from the hill top is not at the goal
+    env = make("MountainCarLeft-v0")
+    obs, _ = env.reset(seed=seed)
+    for _ in range(k + 20):  # up the right hill and onto the right wall
+        obs, *_ = env.step(np.array([braked_pump(obs)], dtype=np.float32))
+    backwards = 0
+    for _ in range(150):  # as in Gymnasium, the wall at 0.6 keeps v: braking takes ~80 steps
+        obs, r, term, _, info = env.step(np.array([-1.0], dtype=np.float32))
+        assert not term and r == pytest.approx(-0.1)
+        assert info["at_right_goal"] == (info["position"] >= 0.45 and info["velocity"] >= 0)
+        if info["position"] < 0.45:
+            break
+        backwards += info["velocity"] < 0
+    assert backwards > 0
     # the same controller on the standard task terminates at exactly that step with the bonus
     std = run_mc("MountainCarStandard-v0", braked_pump, seed)
     assert len(std) == k + 1 and std[-1][2]
@@ -324,17 +346,19 @@ def hopper_step_after(task: str, seed: int = 0, qpos_set=None, qvel_set=None, st
     return out
 
 
-@pytest.mark.parametrize("vx", [3.0, -3.0])
+@pytest.mark.parametrize("vx", [3.0, -3.0, 0.3, -0.3])
 def test_hopper_forward_backward(vx):
     rewards = {}
     for task in HOPPER_TASKS:
         (_, r, term, _, info), = hopper_step_after(task, qvel_set={0: vx})
         assert not term
-        assert np.sign(info["x_velocity"]) == np.sign(vx) and abs(info["x_velocity"]) > 2.5
+        assert np.sign(info["x_velocity"]) == np.sign(vx)
+        assert 0.8 * abs(vx) < abs(info["x_velocity"]) < 1.2 * abs(vx)
         rewards[task] = r
-    assert rewards["HopperForward-v0"] == (1.0 if vx > 0 else 0.0)
-    assert rewards["HopperBackward-v0"] == (0.0 if vx > 0 else 1.0)
-    assert rewards["HopperStandstill-v0"] == 0.0
+    fast = abs(vx) > 1
+    assert rewards["HopperForward-v0"] == (1.0 if fast and vx > 0 else 0.0)
+    assert rewards["HopperBackward-v0"] == (1.0 if fast and vx < 0 else 0.0)
+    assert rewards["HopperStandstill-v0"] == 0.0  # 0.3 is slow but not standing still
     assert rewards["HopperJump-v0"] == 0.0
 
 
@@ -445,8 +469,9 @@ def test_halfcheetah_flip(direction):
     pitch0 = u.data.qpos[2].copy()
     fired, silent = ("HalfCheetahFrontflip-v0", "HalfCheetahBackflip-v0")[::direction]
 
-    # one full turn (plus margin) past the reset pitch: the flip task pays once
-    set_all(envs, qpos_set={2: pitch0 + direction * (TURN + 0.1)})
+    # one full turn (plus margin) past the reset pitch: the flip task pays once. The margin is
+    # 0.3 rad because the nose-up cheetah pitches back by ~0.2 rad within two steps.
+    set_all(envs, qpos_set={2: pitch0 + direction * (TURN + 0.3)})
     rewards, info = step_all(envs)
     assert direction * (u.data.qpos[2] - pitch0) > TURN
     assert rewards[fired] == 1.0 and rewards[silent] == 0.0
@@ -461,12 +486,12 @@ def test_halfcheetah_flip(direction):
     set_all(envs, qpos_set={2: pitch0 + direction * 0.1})
     rewards, _ = step_all(envs)
     assert rewards[fired] == 0.0 and rewards[silent] == 0.0
-    set_all(envs, qpos_set={2: pitch0 + direction * (TURN + 0.1)})
+    set_all(envs, qpos_set={2: pitch0 + direction * (TURN + 0.3)})
     rewards, _ = step_all(envs)
     assert rewards[fired] == 0.0 and rewards[silent] == 0.0
 
     # a second full turn pays again
-    set_all(envs, qpos_set={2: pitch0 + direction * (2 * TURN + 0.1)})
+    set_all(envs, qpos_set={2: pitch0 + direction * (2 * TURN + 0.3)})
     rewards, _ = step_all(envs)
     assert direction * (u.data.qpos[2] - pitch0) > 2 * TURN
     assert rewards[fired] == 1.0 and rewards[silent] == 0.0

@@ -1,0 +1,104 @@
+"""Rollout throughput: the batched engine against a plain Gymnasium loop, per family.
+
+Run:  python benchmarks/rollout_throughput.py [--quick]
+
+For each family, on the same random Medium policies (seed 0) and the family's first task:
+- engine: ``latent_envs.evaluate`` over N policies, env-steps simulated per second;
+- Gymnasium loop: one ``gym.make`` env, the policy called at every step (``to_module``),
+  and the same loop without the policy (pre-drawn random actions: the env's own cost);
+- for the MuJoCo families, the raw ``mj_step`` limit: one MjData stepped ``frame_skip``
+  substeps per env-step with random controls and nothing else, on one core, times two
+  for the machine's two cores.
+For reference, the env-only loop of Gymnasium's own scalar ``MountainCarContinuous-v0``; and
+the wall time of evaluating 10,000 Medium Mountain Car policies on all four tasks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import torch
+
+import latent_envs
+
+POLICIES = {"mountaincar": 10_000, "reacher": 2_048, "hopper": 4_096, "halfcheetah": 512}
+
+
+def engine_rate(task: str, policies: np.ndarray) -> float:
+    start = time.perf_counter()
+    result = latent_envs.evaluate(task, policies, progress=False)
+    elapsed = time.perf_counter() - start
+    return result.lengths[latent_envs.find_task(task).id].sum() / elapsed
+
+
+def gym_loop_rate(task: str, policies: np.ndarray, family: latent_envs.MLPPolicyFamily | None, budget: float) -> float:
+    """Env-steps/s of one env, calling the policy every step (or, with no family, random actions)."""
+    env = gym.make(task)
+    actions = np.random.default_rng(0).uniform(-1, 1, (1000, *env.action_space.shape)).astype(np.float32)
+    steps, start = 0, time.perf_counter()
+    with torch.no_grad():
+        for i, theta in enumerate(policies):
+            net = family.to_module(theta) if family is not None else None
+            obs, _ = env.reset(seed=i)
+            for t in range(1000):
+                action = net(torch.as_tensor(obs)).numpy() if net is not None else actions[t]
+                obs, _, terminated, truncated, _ = env.step(action)
+                steps += 1
+                if terminated or truncated:
+                    break
+            if time.perf_counter() - start > budget:
+                break
+    return steps / (time.perf_counter() - start)
+
+
+def raw_mj_step_rate(task: str, budget: float) -> float:
+    env = gym.make(task).unwrapped
+    env.reset(seed=0)
+    model, data, skip = env.model, env.data, env.frame_skip
+    controls = np.random.default_rng(0).uniform(-1, 1, (4096, model.nu))
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < budget:
+        for u in controls:
+            data.ctrl[:] = u
+            mujoco.mj_step(model, data, nstep=skip)
+        steps += len(controls)
+        mujoco.mj_resetData(model, data)
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="a tenth of the policies and time budgets")
+    args = parser.parse_args()
+    scale = 0.1 if args.quick else 1.0
+    cores = os.cpu_count() or 1
+    print(f"{cores} CPU cores, torch {torch.__version__} ({torch.get_num_threads()} threads), mujoco {mujoco.__version__}")
+    header = (f"{'family':<12}{'task':<24}{'engine':>11}{'gym loop':>10}{'ratio':>8}{'env only':>10}{'ratio':>7}"
+              f"{'raw mj_step x' + str(cores):>17}{'engine/raw':>11}   (env-steps/s)")
+    print(header)
+    for name, n in POLICIES.items():
+        family = latent_envs.policy_family(name, "medium")
+        policies = family.init(0, range(max(8, int(n * scale))))
+        task = latent_envs.list_tasks(name)[0]
+        engine = engine_rate(task, policies)
+        loop = gym_loop_rate(task, policies, family, budget=10 * scale)
+        bare = gym_loop_rate(task, policies, None, budget=5 * scale)
+        raw = "" if name == "mountaincar" else raw_mj_step_rate(task, budget=5 * scale) * cores
+        raw_cols = f"{'-':>17}{'-':>11}" if raw == "" else f"{raw:>17,.0f}{engine / raw:>11.0%}"
+        print(f"{name:<12}{task.split('/')[1]:<24}{engine:>11,.0f}{loop:>10,.0f}{engine / loop:>7.0f}x"
+              f"{bare:>10,.0f}{engine / bare:>6.1f}x{raw_cols}")
+    reference = gym_loop_rate("MountainCarContinuous-v0", np.zeros((10_000, 1)), None, budget=5 * scale)
+    print(f"Gymnasium's MountainCarContinuous-v0, env only: {reference:,.0f} env-steps/s")
+    policies = latent_envs.policy_family("mountaincar", "medium").init(0, range(10_000))
+    start = time.perf_counter()
+    latent_envs.evaluate(latent_envs.list_tasks("mountaincar"), policies, progress=False)
+    print(f"10,000 Medium Mountain Car policies on all four tasks: {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
