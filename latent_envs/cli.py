@@ -29,6 +29,42 @@ def _random(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pretrain(args: argparse.Namespace) -> int:
+    from .autoencoder import TrainConfig
+    from .pretrain import pretrain
+
+    config = TrainConfig(epochs=args.epochs)
+    start = time.perf_counter()
+    decoder = pretrain(args.env, args.policy, args.n, args.latent_dim, args.seed, args.out,
+                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
+    losses = decoder.card["losses"]
+    print(f"{decoder!r} saved to {args.out} in {time.perf_counter() - start:.1f} s "
+          f"(final train loss {losses['train']:.4f}, hold-out {losses['holdout']:.4f})")
+    print(f"evaluate it with: latent-envs evaluate {args.out}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .dataset import PolicyDataset
+    from .decoder import Decoder
+    from .latent_space import evaluate_latent, plot_landscapes
+
+    decoder = Decoder.load(args.decoder)
+    folder = Path(args.decoder) if Path(args.decoder).is_dir() else Path(args.decoder).parent
+    data_path = Path(args.dataset) if args.dataset else folder / "dataset.npz"
+    if not data_path.exists():
+        raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
+    result = evaluate_latent(decoder, PolicyDataset.load(data_path), box=args.box, seed=args.seed,
+                             progress=not args.quiet)
+    print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
+    print(result.table())
+    plots = plot_landscapes(result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D")
+    print(f"landscape plots: {plots[0].parent}/")
+    return 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     for name in FAMILY_NAMES:
         spec = load_family(name)
@@ -59,6 +95,41 @@ def build_parser() -> argparse.ArgumentParser:
     random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.set_defaults(run=_random)
 
+    pre = sub.add_parser(
+        "pretrain",
+        help="generate a novelty-filtered policy dataset and train a behavioural autoencoder",
+        description="Generate N random policies, keep the most novel (kNN distance of their actions "
+        "on the family's probe states), and train the behavioural autoencoder; writes the dataset "
+        "recipe, per-epoch checkpoints and the decoder into --out, and resumes a partial run there.",
+    )
+    pre.add_argument("--env", choices=FAMILY_NAMES, required=True, help="environment family")
+    pre.add_argument("--policy", default="medium", help="policy size: small, medium or large")
+    pre.add_argument("--n", type=int, default=10_000, help="policies generated before filtering")
+    pre.add_argument("--latent-dim", type=int, default=2, help="latent dimension k")
+    pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training")
+    pre.add_argument("--keep", type=float, default=0.9, help="fraction of the most novel policies kept")
+    pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
+    pre.add_argument("--epochs", type=int, default=50, help="training epochs")
+    pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
+    pre.add_argument("--quiet", action="store_true", help="no progress bars")
+    pre.set_defaults(run=_pretrain)
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="performance recovery and landscape plots of a trained decoder",
+        description="Decode a grid over the decoder's latent box, evaluate the decoded policies and "
+        "the dataset's on every task of the family, print the performance recovery per task and "
+        "write one landscape PNG per task.",
+    )
+    ev.add_argument("decoder", help="a pretrain output folder, or a decoder.json/decoder.safetensors path")
+    ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder)")
+    ev.add_argument("--box", choices=("minmax", "tukey", "iqr"), default="minmax",
+                    help="latent box reading: range, Tukey fences or [Q1, Q3] of the training codes")
+    ev.add_argument("--seed", type=int, default=0, help="episode seed")
+    ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
+    ev.add_argument("--quiet", action="store_true", help="no progress bars")
+    ev.set_defaults(run=_evaluate)
+
     tasks = sub.add_parser("tasks", help="list the registered task ids")
     tasks.set_defaults(run=_tasks)
     return parser
@@ -68,7 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except ValueError as error:
+    except (ValueError, FileNotFoundError) as error:
         print(f"latent-envs: error: {error}", file=sys.stderr)
         return 2
 

@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
 from .catalogue import load_family
 
@@ -168,9 +169,13 @@ class PolicyModule(torch.nn.Module):
 
 
 def elu(x: torch.Tensor) -> torch.Tensor:
-    """ELU as ``exp(min(x, 0)) - 1 + max(x, 0)``: within 6e-8 of ``F.elu`` and, as ``exp`` is
-    vectorized on CPU where ``expm1`` is not, about 1.6x faster."""
-    return (torch.exp(x.clamp(max=0)) - 1) + x.clamp(min=0)
+    """ELU. Without autograd, computed in place as ``exp(min(x, 0)) - 1 + max(x, 0)`` (within
+    6e-8 of ``F.elu``; ``exp`` is vectorized on CPU where ``F.elu``'s ``expm1`` is not, so this
+    is faster on the rollout engine's cache-sized tensors); with autograd, ``F.elu``, whose
+    fused backward is several times cheaper than that of the composite."""
+    if torch.is_grad_enabled() and x.requires_grad:
+        return F.elu(x)
+    return torch.exp(x.clamp(max=0)).sub_(1).add_(x.clamp(min=0))
 
 
 def _action_dim(env_family: str) -> int:

@@ -1,0 +1,121 @@
+"""Policy datasets: many random policies, filtered to the behaviourally most novel.
+
+A dataset is stored as its recipe — family, size, seed, the indices kept and every policy's
+novelty score — never as weights: policy ``i`` is ``policy_family(...).init(seed, [i])``, so
+100,000 Large policies (49 GB of float32 weights) are a file of a few hundred kilobytes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_write
+from .novelty import novelty
+from .policies import MLPPolicyFamily, policy_family
+from .probes import action_signatures, probe_states
+
+_FORMAT = "latent-envs-dataset/1"
+
+
+@dataclass(frozen=True)
+class PolicyDataset:
+    """The recipe of a novelty-filtered policy dataset.
+
+    ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all ``n``
+    generated policies (mean distance to their ``k`` nearest neighbours' actions on the
+    family's probe states); ``timings`` the seconds each stage took.
+    """
+
+    family: str
+    size: str
+    seed: int
+    n: int
+    keep: float
+    k: int
+    indices: np.ndarray = field(repr=False)
+    novelty: np.ndarray = field(repr=False)
+    timings: dict[str, float] = field(default_factory=dict, compare=False)
+
+    @property
+    def policy_family(self) -> MLPPolicyFamily:
+        return policy_family(self.family, self.size)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def params(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Weights ``(len, P)`` of kept policies ``rows`` (regenerated from the seed)."""
+        return self.policy_family.init(self.seed, self.indices[rows])
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the recipe to ``path`` (``.npz``) atomically."""
+        path = Path(path)
+        meta = {k: v for k, v in asdict(self).items() if k not in ("indices", "novelty")}
+        arrays = {"meta": np.array(json.dumps({"format": _FORMAT, **meta})), "indices": self.indices,
+                  "novelty": self.novelty}
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+
+        atomic_write(path, write)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "PolicyDataset":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                indices, scores = data["indices"], data["novelty"]
+        except (OSError, ValueError, KeyError) as error:
+            raise ValueError(f"{path}: not a readable latent-envs dataset ({error})") from None
+        if meta.pop("format", None) != _FORMAT:
+            raise ValueError(f"{path}: not a {_FORMAT} file")
+        dataset = cls(indices=indices, novelty=scores, **meta)
+        if len(scores) != dataset.n or (len(indices) and (indices.min() < 0 or indices.max() >= dataset.n)):
+            raise ValueError(f"{path}: indices or scores do not match n = {dataset.n}")
+        return dataset
+
+
+def generate_dataset(
+    family: str,
+    size: str = "medium",
+    n: int = 10_000,
+    seed: int = 0,
+    keep: float = 0.9,
+    k: int = 15,
+    progress: bool | None = None,
+) -> PolicyDataset:
+    """Draw ``n`` random policies and keep the most novel fraction ``keep``.
+
+    ``keep=0.9`` reads the paper's "10% novelty-based cut-down" as dropping the 10% least
+    novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
+    between the policies' actions on the family's probe states (exact kNN).
+    """
+    if not 0 < keep <= 1:
+        raise ValueError(f"keep must be in (0, 1], got {keep}")
+    if n <= k:
+        raise ValueError(f"n must exceed k = {k}, got {n}")
+    fam = policy_family(family, size)
+    states = probe_states(family)
+    timings = {}
+    start = time.perf_counter()
+    signatures = np.empty((n, len(states) * fam.action_dim), dtype=np.float32)
+    block = 2048
+    for s in range(0, n, block):  # regenerate block by block: weights never all in memory
+        idx = np.arange(s, min(s + block, n))
+        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states)
+    timings["generate"] = time.perf_counter() - start
+    start = time.perf_counter()
+    scores = novelty(signatures, k, seed=seed, progress=progress).astype(np.float32)
+    timings["novelty"] = time.perf_counter() - start
+    count = max(1, int(round(keep * n)))
+    kept = np.sort(np.argsort(-scores, kind="stable")[:count])
+    return PolicyDataset(family, size, seed, n, keep, k, kept.astype(np.int64), scores, timings)

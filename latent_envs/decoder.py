@@ -1,0 +1,151 @@
+"""``Decoder``: a trained latent space ``g: Z -> Theta``, saved as safetensors + a JSON card.
+
+On disk a decoder is two files side by side, ``decoder.safetensors`` (the decoder network, the
+parameter standardisation and the training codes' statistics) and ``decoder.json`` (the card:
+family, size, P, k, dataset recipe, training configuration and losses, package version, and
+the measured performance recovery once evaluated).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from ._io import atomic_write
+from .policies import MLPPolicyFamily, policy_family
+
+WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
+FORMAT = "latent-envs-decoder/1"
+#: Readings of the paper's "interquartile range for each dimension" (see docs/results.md)
+BOXES = ("minmax", "tukey", "iqr")
+DEFAULT_BOX = "minmax"
+
+
+def _network(latent_dim: int, num_params: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
+
+
+class Decoder:
+    """Maps ``(n, k)`` latent codes to ``(n, P)`` policy parameters of one policy family.
+
+    Args:
+        network: the decoder ``k -> 10 (ELU) -> 25 -> P`` (standardised parameters).
+        mean, std: the parameter standardisation it undoes.
+        codes_quantiles: ``(5, k)`` min, Q1, median, Q3, max of the training codes.
+        card: metadata (see :data:`CARD`); needs ``family`` and ``size``.
+    """
+
+    def __init__(self, network: nn.Sequential, mean: torch.Tensor, std: torch.Tensor,
+                 codes_quantiles: torch.Tensor, card: Mapping[str, Any]):
+        self.network = network.eval()
+        self.mean, self.std = mean.float(), std.float()
+        self.codes_quantiles = codes_quantiles.double()
+        self.card = dict(card)
+        self.family: MLPPolicyFamily = policy_family(card["family"], card["size"])
+        self.latent_dim = int(network[0].in_features)
+        if network[-1].out_features != self.family.num_params:
+            raise ValueError(f"decoder outputs {network[-1].out_features} parameters; {self.family!r} has {self.family.num_params}")
+
+    def __repr__(self) -> str:
+        return f"Decoder({self.card['family']}-{self.card['size']}, k={self.latent_dim}, P={self.family.num_params})"
+
+    def latent_box(self, reading: str = DEFAULT_BOX) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of the training codes per dimension: ``"minmax"`` (their range),
+        ``"iqr"`` ([Q1, Q3]) or ``"tukey"`` ([Q1 - 1.5 IQR, Q3 + 1.5 IQR], within the range)."""
+        q = self.codes_quantiles.numpy()
+        if reading == "minmax":
+            return q[0].copy(), q[4].copy()
+        if reading == "iqr":
+            return q[1].copy(), q[3].copy()
+        if reading == "tukey":
+            iqr = q[3] - q[1]
+            return np.maximum(q[1] - 1.5 * iqr, q[0]), np.minimum(q[3] + 1.5 * iqr, q[4])
+        raise ValueError(f"unknown latent box {reading!r}; known: {', '.join(BOXES)}")
+
+    def decode(self, z: np.ndarray | torch.Tensor) -> np.ndarray:
+        """Policy parameters ``(n, P)`` float32 for codes ``(n, k)`` (or ``(P,)`` for ``(k,)``)."""
+        codes = torch.as_tensor(np.asarray(z, dtype=np.float32))
+        single = codes.ndim == 1
+        codes = codes.reshape(-1, codes.shape[-1]) if codes.ndim else codes
+        if codes.ndim != 2 or codes.shape[1] != self.latent_dim:
+            raise ValueError(f"latent codes must have shape (n, {self.latent_dim}) or ({self.latent_dim},), got {tuple(np.shape(z))}")
+        if not torch.isfinite(codes).all():
+            raise ValueError("latent codes contain NaN or inf")
+        with torch.no_grad():
+            out = (self.network(codes) * self.std + self.mean).numpy()
+        return out[0] if single else out
+
+    def decode_torch(self, z: torch.Tensor) -> torch.Tensor:
+        """Differentiable decode of ``(n, k)`` codes."""
+        return self.network(z) * self.std + self.mean
+
+    # -- files ----------------------------------------------------------------------------------
+    def save(self, folder: str | os.PathLike) -> Path:
+        """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        tensors = {f"network.{k}": v.contiguous() for k, v in self.network.state_dict().items()}
+        tensors.update(mean=self.mean.contiguous(), std=self.std.contiguous(), codes_quantiles=self.codes_quantiles.contiguous())
+        atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
+        card = {"format": FORMAT, **self.card, "latent_dim": self.latent_dim, "num_params": self.family.num_params}
+        atomic_write(folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n"))
+        self.card = {k: v for k, v in card.items() if k != "format"}
+        return folder
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Decoder":
+        """Load from a folder holding the two files (e.g. ``pretrain``'s output) or either file."""
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no decoder at {path}")
+        folder = path if path.is_dir() else path.parent
+        weights, card_file = folder / WEIGHTS, folder / CARD
+        for f in (weights, card_file):
+            if not f.is_file():
+                raise FileNotFoundError(f"{folder}: no {f.name} (a decoder is {WEIGHTS} + {CARD})")
+        try:
+            card = json.loads(card_file.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ValueError(f"{card_file}: corrupt decoder card ({error})") from None
+        if not isinstance(card, dict) or card.get("format") != FORMAT:
+            raise ValueError(f"{card_file}: not a {FORMAT} card")
+        missing = [k for k in ("family", "size", "latent_dim", "num_params") if k not in card]
+        if missing:
+            raise ValueError(f"{card_file}: card lacks {', '.join(missing)}")
+        try:
+            tensors = load_file(weights)
+        except (SafetensorError, OSError, ValueError) as error:
+            raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
+        k, p = int(card["latent_dim"]), int(card["num_params"])
+        family = policy_family(card["family"], card["size"])
+        if family.num_params != p:
+            raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
+        network = _network(k, p)
+        state = {key.removeprefix("network."): v for key, v in tensors.items() if key.startswith("network.")}
+        try:
+            network.load_state_dict(state)
+        except RuntimeError as error:
+            raise ValueError(f"{weights}: weights do not match the card (k = {k}, P = {p}): {error}") from None
+        for name, shape in (("mean", (p,)), ("std", (p,)), ("codes_quantiles", (5, k))):
+            if name not in tensors or tuple(tensors[name].shape) != shape:
+                raise ValueError(f"{weights}: {name} missing or not of shape {shape}")
+        if not all(torch.isfinite(t).all() for t in tensors.values()):
+            raise ValueError(f"{weights}: weights contain NaN or inf")
+        card.pop("format")
+        return cls(network, tensors["mean"], tensors["std"], tensors["codes_quantiles"], card)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, (np.generic,)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -1,0 +1,126 @@
+"""Evaluating a latent space: decode a grid over its box, score every task, measure recovery.
+
+The grid has 100 points (1D), 50 x 50 (2D) or 17^3 (3D); above 3D, 10,000 codes drawn
+uniformly from the box. **Performance recovery** of a task is ``(ub_L - lb_D) / (ub_D - lb_D)``
+with ``lb_D``, ``ub_D`` the lowest and highest return over the dataset's policies and ``ub_L``
+the highest over the decoded ones (the paper's appendix); averaged configurations use
+dataset bounds averaged over their seeds.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .catalogue import load_family
+from .dataset import PolicyDataset
+from .decoder import DEFAULT_BOX, Decoder
+from .engine import evaluate
+
+GRID_POINTS = {1: 100, 2: 50, 3: 17}
+RANDOM_CODES = 10_000
+
+
+def latent_grid(decoder: Decoder, box: str = DEFAULT_BOX, seed: int = 0) -> np.ndarray:
+    """``(G, k)`` codes covering the decoder's latent box."""
+    low, high = decoder.latent_box(box)
+    k = decoder.latent_dim
+    if k in GRID_POINTS:
+        axes = [np.linspace(lo, hi, GRID_POINTS[k]) for lo, hi in zip(low, high)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
+    return np.random.default_rng(seed).uniform(low, high, size=(RANDOM_CODES, k))
+
+
+@dataclass(frozen=True)
+class LatentEvaluation:
+    """Returns of decoded grid policies and of the dataset, per task, and the recovery."""
+
+    codes: np.ndarray  # (G, k)
+    latent_returns: dict[str, np.ndarray]  # task -> (G,)
+    dataset_returns: dict[str, np.ndarray]  # task -> (n_kept,)
+    box: str
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(self.latent_returns)
+
+    def bounds(self) -> dict[str, tuple[float, float, float]]:
+        """Per task ``(lb_D, ub_D, ub_L)``."""
+        return {t: (float(self.dataset_returns[t].min()), float(self.dataset_returns[t].max()),
+                    float(self.latent_returns[t].max())) for t in self.tasks}
+
+    def recovery(self) -> dict[str, float]:
+        return {t: recovery(ub_l, lb, ub) for t, (lb, ub, ub_l) in self.bounds().items()}
+
+    def table(self) -> str:
+        rows = [f"{'task':<28}{'lb_D':>10}{'ub_D':>10}{'ub_L':>10}{'recovery':>10}"]
+        for t, (lb, ub, ub_l) in self.bounds().items():
+            rows.append(f"{t:<28}{lb:>10.3f}{ub:>10.3f}{ub_l:>10.3f}{recovery(ub_l, lb, ub):>10.3f}")
+        return "\n".join(rows)
+
+
+def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
+    """``(ub_L - lb_D) / (ub_D - lb_D)``; NaN when the dataset's returns do not spread."""
+    span = ub_dataset - lb_dataset
+    return float("nan") if span <= 0 else (ub_latent - lb_dataset) / span
+
+
+def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT_BOX, seed: int = 0,
+                    progress: bool | None = None) -> LatentEvaluation:
+    """Score the decoded grid and the dataset's policies on every task of the family (one
+    episode each; episode seeds as :func:`latent_envs.evaluate`)."""
+    if (dataset.family, dataset.size) != (decoder.card["family"], decoder.card["size"]):
+        raise ValueError(f"dataset of {dataset.family}-{dataset.size} policies, decoder of "
+                         f"{decoder.card['family']}-{decoder.card['size']}")
+    tasks = list(load_family(dataset.family).tasks)
+    codes = latent_grid(decoder, box, seed)
+    latent = evaluate(tasks, decoder.decode(codes), policy=decoder.family, seed=seed, progress=progress)
+    data = evaluate(tasks, dataset.params(), policy=decoder.family, seed=seed, progress=progress)
+    return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks},
+                            {t: data.returns[t][:, 0] for t in tasks}, box)
+
+
+def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: str = "") -> list[Path]:
+    """One PNG per task: return along the latent line (1D), a heatmap (2D), a scatter (3D);
+    above 3D, the first two latent coordinates of the sampled codes, coloured by return."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    k = result.codes.shape[1]
+    paths = []
+    for task, returns in result.latent_returns.items():
+        fig = plt.figure(figsize=(5, 4))
+        if k == 1:
+            ax = fig.add_subplot()
+            ax.plot(result.codes[:, 0], returns)
+            ax.set_xlabel("z")
+            ax.set_ylabel("return")
+        elif k == 2:
+            ax = fig.add_subplot()
+            side = GRID_POINTS[2]
+            z = result.codes.reshape(side, side, 2)
+            mesh = ax.pcolormesh(z[..., 0], z[..., 1], returns.reshape(side, side), shading="auto", cmap="viridis")
+            fig.colorbar(mesh, label="return")
+            ax.set_xlabel("z1")
+            ax.set_ylabel("z2")
+        else:
+            ax = fig.add_subplot(projection="3d") if k == 3 else fig.add_subplot()
+            coords = [result.codes[:, i] for i in range(min(k, 3))]
+            points = ax.scatter(*coords, c=returns, cmap="viridis", s=4)
+            fig.colorbar(points, label="return")
+            for axis, name in zip("xyz", ("z1", "z2", "z3")):
+                if hasattr(ax, f"set_{axis}label") and (axis != "z" or k == 3):
+                    getattr(ax, f"set_{axis}label")(name)
+        ax.set_title(f"{title} {task}".strip(), fontsize=9)
+        path = folder / f"{task.removesuffix('-v0')}.png"
+        fig.savefig(path, dpi=100, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(path)
+    return paths

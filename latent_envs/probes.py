@@ -1,0 +1,52 @@
+"""Probe states: a fixed set of states per family on which policies' behaviour is compared.
+
+Mountain Car uses a grid over the catalogue's state box (55 x 55 = 3,025 states); the MuJoCo
+families use states drawn uniformly from their box with a fixed seed (3,000). The behavioural
+distance between two policies is computed from their actions on these states.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+
+from .catalogue import load_family
+from .policies import MLPPolicyFamily
+
+PROBE_COUNT = 3000
+PROBE_SEED = 0
+
+
+@functools.cache
+def probe_states(family: str, count: int = PROBE_COUNT, seed: int = PROBE_SEED) -> np.ndarray:
+    """``(M, S)`` float32 probe states of ``family`` (read-only; cached)."""
+    spec = load_family(family)
+    low, high = spec.observation_low, spec.observation_high
+    if family == "mountaincar":
+        side = int(np.ceil(np.sqrt(count)))
+        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high)]
+        states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(low))
+    else:
+        states = np.random.default_rng(seed).uniform(low, high, size=(count, len(low)))
+    states = states.astype(np.float32)
+    states.setflags(write=False)
+    return states
+
+
+def action_signatures(
+    family: MLPPolicyFamily, params: np.ndarray, states: np.ndarray, batch: int = 16
+) -> np.ndarray:
+    """``(N, M * A)`` float32: each policy's actions on ``states``, flattened.
+
+    Policies go through in small batches, so that activations stay in cache.
+    """
+    probe = torch.from_numpy(np.array(states, dtype=np.float32))
+    out = np.empty((len(params), len(states) * family.action_dim), dtype=np.float32)
+    with torch.inference_mode():
+        for start in range(0, len(params), batch):
+            chunk = torch.from_numpy(np.ascontiguousarray(params[start : start + batch], dtype=np.float32))
+            out[start : start + len(chunk)] = family.actions(chunk, probe).reshape(len(chunk), -1).numpy()
+    return out
+
