@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from .probes import action_signatures, probe_states
 _FORMAT = "latent-envs-dataset/1"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PolicyDataset:
     """The recipe of a novelty-filtered policy dataset.
 
@@ -74,7 +75,7 @@ class PolicyDataset:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))
                 indices, scores = data["indices"], data["novelty"]
-        except (OSError, ValueError, KeyError) as error:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
             raise ValueError(f"{path}: not a readable latent-envs dataset ({error})") from None
         if meta.pop("format", None) != _FORMAT:
             raise ValueError(f"{path}: not a {_FORMAT} file")

@@ -74,7 +74,7 @@ class Decoder:
         """Policy parameters ``(n, P)`` float32 for codes ``(n, k)`` (or ``(P,)`` for ``(k,)``)."""
         codes = torch.as_tensor(np.asarray(z, dtype=np.float32))
         single = codes.ndim == 1
-        codes = codes.reshape(-1, codes.shape[-1]) if codes.ndim else codes
+        codes = codes.unsqueeze(0) if single else codes
         if codes.ndim != 2 or codes.shape[1] != self.latent_dim:
             raise ValueError(f"latent codes must have shape (n, {self.latent_dim}) or ({self.latent_dim},), got {tuple(np.shape(z))}")
         if not torch.isfinite(codes).all():

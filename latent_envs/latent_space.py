@@ -112,7 +112,7 @@ def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: 
             ax.set_ylabel("z2")
         else:
             ax = fig.add_subplot(projection="3d") if k == 3 else fig.add_subplot()
-            coords = [result.codes[:, i] for i in range(min(k, 3))]
+            coords = [result.codes[:, i] for i in range(3 if k == 3 else 2)]
             points = ax.scatter(*coords, c=returns, cmap="viridis", s=4)
             fig.colorbar(points, label="return")
             for axis, name in zip("xyz", ("z1", "z2", "z3")):

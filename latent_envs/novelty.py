@@ -33,8 +33,9 @@ def _embed(x: torch.Tensor, rank: int, seed: int) -> torch.Tensor:
     gen = torch.Generator().manual_seed(seed)
     sample = x[torch.randperm(n, generator=gen)[: min(n, 20_000)]].double()
     mu = sample.mean(0)
-    torch.manual_seed(seed)
-    _, _, v = torch.svd_lowrank(sample - mu, q=rank, niter=4)
+    with torch.random.fork_rng():  # svd_lowrank draws from the global generator: seed it locally
+        torch.manual_seed(seed)
+        _, _, v = torch.svd_lowrank(sample - mu, q=rank, niter=4)
     emb = torch.empty(n, rank + 1, dtype=torch.float64)
     step = max(1, _BLOCK_BYTES // (8 * x.shape[1]))
     for s in range(0, n, step):
@@ -88,6 +89,7 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
     rows = torch.arange(n)
     with torch.inference_mode(), tqdm(total=2, desc="novelty kNN", leave=False,
                                       disable=(not progress) if progress is not None else None) as bar:
+        rank = min(rank, n - 1)
         emb = _embed(x, rank, seed) if dim > rank + 1 else x.double()
         bounds, cand = _candidates(emb, rows, min(take + 1, n - 1))
         edge = bounds[:, take] if bounds.shape[1] > take else torch.full((n,), float("inf"), dtype=torch.float64)

@@ -390,22 +390,25 @@ def test_hopper_unhealthy_terminates_every_task(qpos_set):
         assert term and not trunc and info["unhealthy"]
 
 
-def test_hopper_matches_gymnasium_hopper_v5():
-    ours, ref = make("HopperForward-v0"), gym.make("Hopper-v5")
+@pytest.mark.parametrize("task,reference,threshold", [("HopperForward-v0", "Hopper-v5", 1.0),
+                                                     ("HalfCheetahForward-v0", "HalfCheetah-v5", 2.0)])
+def test_dynamics_observation_and_termination_match_gymnasium(task, reference, threshold):
+    ours, ref = make(task), gym.make(reference)
     oa, _ = ours.reset(seed=1)
     ob, _ = ref.reset(seed=1)
     assert np.array_equal(oa, ob)
     rng = np.random.default_rng(0)
-    for t in range(300):
-        a = rng.uniform(-1, 1, 3).astype(np.float32)
+    for _ in range(300):
+        a = rng.uniform(-1, 1, ours.action_space.shape).astype(np.float32)
         sa, sb = ours.step(a), ref.step(a)
         assert np.array_equal(sa[0], sb[0])
         assert sa[4]["x_velocity"] == sb[4]["x_velocity"]
         assert sa[2] == sb[2]
-        assert sa[1] == float(sa[4]["x_velocity"] > 1.0)
+        assert sa[1] == float(sa[4]["x_velocity"] > threshold)
         if sa[2]:
             break
-    assert sa[2], "random torques should make the hopper fall"
+    if task.startswith("Hopper"):
+        assert sa[2], "random torques should make the hopper fall"
 
 
 # ----------------------------------------------------------------------------------------
@@ -532,17 +535,3 @@ def test_halfcheetah_positive_pitch_is_nose_down():
     head = u.model.geom("head").id
     assert u.data.xmat[torso].reshape(3, 3)[2, 0] < -0.4  # torso x axis (forward) points down
     assert u.data.geom_xpos[head][2] < u.data.xpos[torso][2]
-
-
-def test_halfcheetah_matches_gymnasium_halfcheetah_v5():
-    ours, ref = make("HalfCheetahForward-v0"), gym.make("HalfCheetah-v5")
-    oa, _ = ours.reset(seed=1)
-    ob, _ = ref.reset(seed=1)
-    assert np.array_equal(oa, ob)
-    rng = np.random.default_rng(0)
-    for _ in range(100):
-        a = rng.uniform(-1, 1, 6).astype(np.float32)
-        sa, sb = ours.step(a), ref.step(a)
-        assert np.array_equal(sa[0], sb[0])
-        assert sa[4]["x_velocity"] == sb[4]["x_velocity"]
-        assert sa[1] == float(sa[4]["x_velocity"] > 2.0)
