@@ -1,4 +1,4 @@
-"""latent-envs: Gymnasium tasks and a batched engine for latent behaviour optimization.
+"""latent-envs: Gymnasium tasks, a batched engine and pre-training for latent behaviour optimization.
 
 Importing the package registers every behavioural task with Gymnasium::
 
@@ -13,15 +13,19 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from .catalogue import FAMILY_NAMES, find_task, load_family
-from .engine import Evaluation, evaluate
-from .envs import register_tasks
-from .policies import MLPPolicyFamily, policy_family
-
 try:
     __version__ = version("latent-envs")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
+
+from .catalogue import FAMILY_NAMES, find_task, load_family  # noqa: E402
+from .dataset import PolicyDataset, generate_dataset  # noqa: E402
+from .decoder import Decoder  # noqa: E402
+from .engine import Evaluation, evaluate  # noqa: E402
+from .envs import register_tasks  # noqa: E402
+from .latent_space import evaluate_latent  # noqa: E402
+from .policies import MLPPolicyFamily, policy_family  # noqa: E402
+from .pretrain import pretrain  # noqa: E402
 
 
 def list_tasks(family: str | None = None) -> list[str]:
@@ -33,6 +37,7 @@ def list_tasks(family: str | None = None) -> list[str]:
 register_tasks()
 
 __all__ = [
-    "FAMILY_NAMES", "Evaluation", "MLPPolicyFamily", "evaluate", "find_task", "list_tasks",
-    "load_family", "policy_family", "__version__",
+    "FAMILY_NAMES", "Decoder", "Evaluation", "MLPPolicyFamily", "PolicyDataset", "evaluate",
+    "evaluate_latent", "find_task", "generate_dataset", "list_tasks", "load_family", "policy_family",
+    "pretrain", "register_tasks", "__version__",
 ]

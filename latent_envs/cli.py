@@ -60,6 +60,12 @@ def _evaluate(args: argparse.Namespace) -> int:
                              progress=not args.quiet)
     print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
     print(result.table())
+    decoder.card["recovery"] = {"box": args.box, "episode_seed": args.seed, "tasks": result.recovery()}
+    try:
+        decoder.save(folder)
+        print(f"recovery recorded in {folder / 'decoder.json'}")
+    except OSError as error:
+        print(f"recovery not recorded in the card ({error})", file=sys.stderr)
     plots = plot_landscapes(result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D")
     print(f"landscape plots: {plots[0].parent}/")
     return 0
