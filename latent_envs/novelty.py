@@ -61,11 +61,11 @@ def _candidates(emb: torch.Tensor, rows: torch.Tensor, take: int) -> tuple[torch
     return values, index
 
 
-def _true_sqdist(x: torch.Tensor, rows: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
-    """Squared distances (float64) from ``x[rows]`` to ``x[cand]`` (``(r, L)`` indices)."""
+def _true_sqdist(x: torch.Tensor, sq: torch.Tensor, rows: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
+    """Squared distances (float64) from ``x[rows]`` to ``x[cand]`` (``(r, L)`` indices);
+    ``sq`` holds the float64 squared norms of ``x``."""
     out = torch.empty(cand.shape, dtype=torch.float64)
-    sq = (x.double() ** 2).sum(1)
-    block = max(1, _BLOCK_BYTES // (4 * cand.shape[1] * x.shape[1]))
+    block = max(1, _BLOCK_BYTES // (8 * cand.shape[1] * x.shape[1]))
     for s in range(0, len(rows), block):
         r, c = rows[s : s + block], cand[s : s + block]
         dots = torch.bmm(x[c].double(), x[r].double().unsqueeze(2)).squeeze(2)
@@ -94,7 +94,8 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
         bounds, cand = _candidates(emb, rows, min(take + 1, n - 1))
         edge = bounds[:, take] if bounds.shape[1] > take else torch.full((n,), float("inf"), dtype=torch.float64)
         cand = cand[:, :take]
-        true = _true_sqdist(x, rows, cand)
+        sq = x.double().square().sum(1)
+        true = _true_sqdist(x, sq, rows, cand)
         best, order = torch.topk(true, k, dim=1, largest=False)
         index = torch.gather(cand, 1, order)
         bar.update()
@@ -102,7 +103,7 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
         bar.set_postfix(uncertified=len(redo))
         if len(redo):  # brute force: the bound is the distance itself
             _, cand = _candidates(x.double(), redo, take)
-            true = _true_sqdist(x, redo, cand)
+            true = _true_sqdist(x, sq, redo, cand)
             best[redo], order = torch.topk(true, k, dim=1, largest=False)
             index[redo] = torch.gather(cand, 1, order)
         bar.update()
