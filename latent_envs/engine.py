@@ -148,9 +148,7 @@ def evaluate(
     with tqdm(total=total, unit="episode", desc=f"evaluate {family}", leave=False,
               disable=(not progress) if progress is not None else None) as bar:
         sim = make_simulator(family, capacity, threads)
-        # MuJoCo's threads and torch's spinning OpenMP workers would fight over the cores:
-        # MuJoCo families run the (cheap) policy forward on one torch thread.
-        with _torch_threads(torch.get_num_threads() if family == "mountaincar" else 1):
+        with _torch_threads(sim.torch_threads or torch.get_num_threads()):
             _run(sim, policy_fam, source, episodes, seed, compiled, spec.max_episode_steps, returns, lengths, bar.update)
     shape = (n_policies, episodes)
     return Evaluation(

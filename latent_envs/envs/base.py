@@ -62,6 +62,8 @@ class Simulator(ABC):
 
     family: str
     capacity: int
+    #: torch threads for the policy forward while this simulator runs (None: leave as set)
+    torch_threads: int | None = None
 
     @abstractmethod
     def start(self, slots: Slots, seeds: np.ndarray) -> None:

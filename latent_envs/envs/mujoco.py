@@ -88,8 +88,12 @@ class MujocoSimulator(Simulator):
     """Episode slots of a :class:`MujocoTaskEnv` family on one ``mujoco.batch.Batch``.
 
     Initial states come from a reference env's own ``reset(seed=...)``, so an episode starts
-    exactly where ``env.reset(seed=...)`` does.
+    exactly where ``env.reset(seed=...)`` does. The policy forward between steps runs on one
+    torch thread: torch's spinning OpenMP workers and MuJoCo's threads slow each other down
+    several-fold when both take every core.
     """
+
+    torch_threads = 1
 
     def __init__(self, env_cls: type[MujocoTaskEnv], capacity: int, threads: int = 0):
         self.env_cls = env_cls
