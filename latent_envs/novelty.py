@@ -9,8 +9,8 @@ its coordinates on the top principal directions ``V`` and the norm of what they 
 
 For each point we take the ``L`` nearest under the bound, measure their true distances, and
 keep the ``k`` smallest. If the (L+1)-th bound is at least the k-th true distance, no other
-point can be nearer and the answer is certified; the points that are not are searched again
-by brute force. Bounds and distances are computed in float64, so that near-duplicate
+point can be nearer and the answer is certified; for the points that are not, every point
+whose bound does not exclude it is measured. Bounds and distances are computed in float64, so that near-duplicate
 signatures (saturated policies lie ~1e-3 apart at norms ~50) are ranked correctly.
 """
 
@@ -23,8 +23,11 @@ from tqdm.auto import tqdm
 _BLOCK_BYTES = 128 * 2**20
 
 
-def _sqdist(a: torch.Tensor, b: torch.Tensor, b_sq: torch.Tensor) -> torch.Tensor:
-    return ((a * a).sum(1, keepdim=True) + b_sq - 2.0 * (a @ b.T)).clamp_min_(0.0)
+def _augment(e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(left, right)`` with ``left[i] . right[j] = |e_i - e_j|^2``: one matmul, no extra passes."""
+    sq = (e * e).sum(1, keepdim=True)
+    ones = torch.ones_like(sq)
+    return torch.cat([e, sq, ones], 1), torch.cat([-2 * e, ones, sq], 1)
 
 
 def _embed(x: torch.Tensor, rank: int, seed: int) -> torch.Tensor:
@@ -49,28 +52,57 @@ def _embed(x: torch.Tensor, rank: int, seed: int) -> torch.Tensor:
 def _candidates(emb: torch.Tensor, rows: torch.Tensor, take: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``take`` smallest bounds from each of ``rows`` to all points (self excluded)."""
     n = len(emb)
-    emb_sq = (emb * emb).sum(1)
+    left, right = _augment(emb)
+    right_t = right.T.contiguous()
     block = max(1, _BLOCK_BYTES // (8 * n))
     values = torch.empty(len(rows), take, dtype=torch.float64)
     index = torch.empty(len(rows), take, dtype=torch.int64)
     for s in range(0, len(rows), block):
         r = rows[s : s + block]
-        bound = _sqdist(emb[r], emb, emb_sq)
+        bound = left[r] @ right_t
         bound[torch.arange(len(r)), r] = float("inf")
         values[s : s + len(r)], index[s : s + len(r)] = torch.topk(bound, take, dim=1, largest=False)
     return values, index
 
 
-def _true_sqdist(x: torch.Tensor, sq: torch.Tensor, rows: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
-    """Squared distances (float64) from ``x[rows]`` to ``x[cand]`` (``(r, L)`` indices);
-    ``sq`` holds the float64 squared norms of ``x``."""
+def _true_sqdist(x64: torch.Tensor, sq: torch.Tensor, rows: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
+    """Squared distances from ``x64[rows]`` to ``x64[cand]`` (``(r, L)`` indices), float64."""
     out = torch.empty(cand.shape, dtype=torch.float64)
-    block = max(1, _BLOCK_BYTES // (8 * cand.shape[1] * x.shape[1]))
+    block = max(1, _BLOCK_BYTES // (8 * cand.shape[1] * x64.shape[1]))
     for s in range(0, len(rows), block):
         r, c = rows[s : s + block], cand[s : s + block]
-        dots = torch.bmm(x[c].double(), x[r].double().unsqueeze(2)).squeeze(2)
+        dots = torch.bmm(x64[c], x64[r].unsqueeze(2)).squeeze(2)
         out[s : s + block] = (sq[r].unsqueeze(1) + sq[c] - 2 * dots).clamp_min_(0)
     return out
+
+
+def _resolve(x64: torch.Tensor, sq: torch.Tensor, emb: torch.Tensor, redo: torch.Tensor,
+             best: torch.Tensor, index: torch.Tensor) -> None:
+    """Exact answers for the uncertified rows, in place.
+
+    A point ``j`` can be among the k nearest of ``i`` only if its bound is at most ``i``'s
+    current k-th true distance (an upper bound of the true one). Uncertified rows sit in dense
+    clusters of near-duplicates, so rows are ordered along the first principal direction and
+    each block measures true distances to the union of its rows' admissible points only.
+    """
+    k = best.shape[1]
+    left, right = _augment(emb)
+    right_t = right.T.contiguous()
+    redo = redo[torch.argsort(emb[redo, 0])]
+    step = max(1, _BLOCK_BYTES // (8 * x64.shape[1]))
+    for s in range(0, len(redo), 256):
+        r = redo[s : s + 256]
+        bound = left[r] @ right_t
+        bound[torch.arange(len(r)), r] = float("inf")
+        admissible = bound <= best[r, -1:] * (1 + 1e-9) + 1e-12
+        union = torch.nonzero(admissible.any(0)).squeeze(1)
+        true = torch.full((len(r), len(union)), float("inf"), dtype=torch.float64)
+        for c in range(0, len(union), step):
+            u = union[c : c + step]
+            d = (sq[r].unsqueeze(1) + sq[u] - 2 * (x64[r] @ x64[u].T)).clamp_min_(0)
+            true[:, c : c + step] = torch.where(admissible[:, u], d, float("inf"))
+        best[r], order = torch.topk(true, k, dim=1, largest=False)
+        index[r] = union[order]
 
 
 def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = None, seed: int = 0,
@@ -94,18 +126,16 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
         bounds, cand = _candidates(emb, rows, min(take + 1, n - 1))
         edge = bounds[:, take] if bounds.shape[1] > take else torch.full((n,), float("inf"), dtype=torch.float64)
         cand = cand[:, :take]
-        sq = x.double().square().sum(1)
-        true = _true_sqdist(x, sq, rows, cand)
+        x64 = x.double()  # n x D float64: 2.4 GB for 100,000 Mountain Car policies
+        sq = x64.square().sum(1)
+        true = _true_sqdist(x64, sq, rows, cand)
         best, order = torch.topk(true, k, dim=1, largest=False)
         index = torch.gather(cand, 1, order)
         bar.update()
         redo = rows[edge < best[:, -1] * (1 - 1e-9)]
         bar.set_postfix(uncertified=len(redo))
-        if len(redo):  # brute force: the bound is the distance itself
-            _, cand = _candidates(x.double(), redo, take)
-            true = _true_sqdist(x, sq, redo, cand)
-            best[redo], order = torch.topk(true, k, dim=1, largest=False)
-            index[redo] = torch.gather(cand, 1, order)
+        if len(redo):
+            _resolve(x64, sq, emb, redo, best, index)
         bar.update()
     return best.sqrt().numpy(), index.numpy()
 
