@@ -7,6 +7,8 @@ import sys
 import time
 from typing import Sequence
 
+import numpy as np
+
 from .catalogue import FAMILY_NAMES, load_family
 
 
@@ -23,9 +25,9 @@ def _random(args: argparse.Namespace) -> int:
                       progress=not args.quiet)
     elapsed = time.perf_counter() - start
     print(result.summary())
-    steps = sum(int(result.lengths[t].sum()) for t in {load_family(args.env).tasks[t].terminates_when: t
-                                                       for t in result.tasks}.values())
-    print(f"{steps:,} env-steps in {elapsed:.2f} s ({steps / elapsed:,.0f} env-steps/s)")
+    # an episode runs until every task has ended: its simulated length is the longest of them
+    steps = int(np.maximum.reduce([result.lengths[t] for t in result.tasks]).sum())
+    print(f"{steps:,} env-steps simulated in {elapsed:.2f} s ({steps / elapsed:,.0f} env-steps/s)")
     return 0
 
 
