@@ -79,7 +79,10 @@ class PolicyDataset:
             raise ValueError(f"{path}: not a readable latent-envs dataset ({error})") from None
         if meta.pop("format", None) != _FORMAT:
             raise ValueError(f"{path}: not a {_FORMAT} file")
-        dataset = cls(indices=indices, novelty=scores, **meta)
+        try:
+            dataset = cls(indices=indices, novelty=scores, **meta)
+        except TypeError as error:
+            raise ValueError(f"{path}: malformed dataset recipe ({error})") from None
         if len(scores) != dataset.n or (len(indices) and (indices.min() < 0 or indices.max() >= dataset.n)):
             raise ValueError(f"{path}: indices or scores do not match n = {dataset.n}")
         return dataset

@@ -106,6 +106,8 @@ class Decoder:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no decoder at {path}")
+        if path.is_file() and path.name not in (WEIGHTS, CARD):
+            raise ValueError(f"{path}: a decoder is a folder with {WEIGHTS} and {CARD}, or one of those files")
         folder = path if path.is_dir() else path.parent
         weights, card_file = folder / WEIGHTS, folder / CARD
         for f in (weights, card_file):
@@ -120,11 +122,15 @@ class Decoder:
         missing = [k for k in ("family", "size", "latent_dim", "num_params") if k not in card]
         if missing:
             raise ValueError(f"{card_file}: card lacks {', '.join(missing)}")
+        if not all(isinstance(card[k], str) for k in ("family", "size")) or not all(
+                isinstance(card[k], int) and not isinstance(card[k], bool) and card[k] >= 1
+                for k in ("latent_dim", "num_params")):
+            raise ValueError(f"{card_file}: family and size must be strings, latent_dim and num_params positive integers")
         try:
             tensors = load_file(weights)
         except (SafetensorError, OSError, ValueError) as error:
             raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
-        k, p = int(card["latent_dim"]), int(card["num_params"])
+        k, p = card["latent_dim"], card["num_params"]
         family = policy_family(card["family"], card["size"])
         if family.num_params != p:
             raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
@@ -139,6 +145,10 @@ class Decoder:
                 raise ValueError(f"{weights}: {name} missing or not of shape {shape}")
         if not all(torch.isfinite(t).all() for t in tensors.values()):
             raise ValueError(f"{weights}: weights contain NaN or inf")
+        if not (tensors["std"] > 0).all():
+            raise ValueError(f"{weights}: the parameter standard deviations must be positive")
+        if not (tensors["codes_quantiles"].diff(dim=0) >= 0).all():
+            raise ValueError(f"{weights}: codes_quantiles must ascend (min, Q1, median, Q3, max)")
         card.pop("format")
         return cls(network, tensors["mean"], tensors["std"], tensors["codes_quantiles"], card)
 

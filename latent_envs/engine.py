@@ -46,8 +46,9 @@ _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 class Evaluation:
     """Returns and lengths of ``N`` policies x ``episodes`` episodes, per task.
 
-    ``returns[task_id]`` and ``lengths[task_id]`` are ``(N, episodes)`` arrays; episode ``j`` of
-    policy ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
+    ``returns[task]`` and ``lengths[task]`` are ``(N, episodes)`` arrays, keyed by the task id
+    without namespace (``"MountainCarSpeed-v0"``, as in ``tasks``); episode ``j`` of policy
+    ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
     """
 
     tasks: tuple[str, ...]
@@ -131,10 +132,10 @@ def evaluate(
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {getattr(policies, 'shape', None)}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
     policy_fam.check(policies)
-    if episodes < 1 or int(episodes) != episodes:
-        raise ValueError(f"episodes must be a positive integer, got {episodes}")
-    if seed < 0:
-        raise ValueError(f"seed must be non-negative, got {seed}")
+    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0), ("chunk_size", chunk_size or 1, 1)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+            kind = "a positive" if low else "a non-negative"
+            raise ValueError(f"{name} must be {kind} integer, got {value!r}")
     threads = threads or os.cpu_count() or 1
     n_policies, total = int(policies.shape[0]), int(policies.shape[0]) * episodes
     if total == 0:

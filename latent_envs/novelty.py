@@ -117,6 +117,8 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
     n, dim = x.shape
     if not 0 < k < n:
         raise ValueError(f"k must be between 1 and n - 1 = {n - 1}, got {k}")
+    if extra is not None and extra < 0:
+        raise ValueError(f"extra must be >= 0, got {extra}")
     take = min(k + (k if extra is None else extra), n - 1)
     rows = torch.arange(n)
     with torch.inference_mode(), tqdm(total=2, desc="novelty kNN", leave=False,
@@ -127,6 +129,7 @@ def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = N
         edge = bounds[:, take] if bounds.shape[1] > take else torch.full((n,), float("inf"), dtype=torch.float64)
         cand = cand[:, :take]
         x64 = x.double()  # n x D float64: 2.4 GB for 100,000 Mountain Car policies
+        x64 -= x64.mean(0)  # distances are shift-invariant; centring keeps the expansion accurate
         sq = x64.square().sum(1)
         true = _true_sqdist(x64, sq, rows, cand)
         best, order = torch.topk(true, k, dim=1, largest=False)

@@ -22,7 +22,6 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
 from .catalogue import load_family
 
@@ -168,14 +167,30 @@ class PolicyModule(torch.nn.Module):
         return out[0] if single else out
 
 
-def elu(x: torch.Tensor) -> torch.Tensor:
-    """ELU. Without autograd, computed in place as ``exp(min(x, 0)) - 1 + max(x, 0)`` (within
-    6e-8 of ``F.elu``; ``exp`` is vectorized on CPU where ``F.elu``'s ``expm1`` is not, so this
-    is faster on the rollout engine's cache-sized tensors); with autograd, ``F.elu``, whose
-    fused backward is several times cheaper than that of the composite."""
-    if torch.is_grad_enabled() and x.requires_grad:
-        return F.elu(x)
+def _elu(x: torch.Tensor) -> torch.Tensor:
     return torch.exp(x.clamp(max=0)).sub_(1).add_(x.clamp(min=0))
+
+
+class _ELU(torch.autograd.Function):
+    """:func:`elu` with its derivative from the output: 1 where x > 0, exp(x) = y + 1 elsewhere."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        y = _elu(x)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        (y,) = ctx.saved_tensors
+        return grad * (y.clamp(max=0) + 1)
+
+
+def elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU as ``exp(min(x, 0)) - 1 + max(x, 0)``: within 6e-8 of ``F.elu`` and faster on CPU,
+    where ``exp`` is vectorized and ``F.elu``'s ``expm1`` is not. The same values with and
+    without autograd, so a policy acts identically in the engine and in a training graph."""
+    return _ELU.apply(x) if torch.is_grad_enabled() and x.requires_grad else _elu(x)
 
 
 def _action_dim(env_family: str) -> int:

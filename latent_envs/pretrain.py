@@ -34,7 +34,11 @@ def pretrain(
     config: TrainConfig | None = None,
     progress: bool | None = None,
 ) -> Decoder:
-    """Run (or resume) the pipeline; return the final decoder, also saved in ``out``."""
+    """Run (or resume) the pipeline; return the final decoder, also saved in ``out``.
+
+    ``config`` holds the training settings other than ``latent_dim`` and ``seed``, which
+    always come from the arguments of the same name.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed)

@@ -77,3 +77,13 @@ def test_bad_inputs_fail_before_simulating(medium_policies):
         latent_envs.evaluate("MountainCarStandard-v0", p, episodes=0)
     with pytest.raises(ValueError, match="N = 0"):
         latent_envs.evaluate("MountainCarStandard-v0", p[:0])
+
+
+def test_non_integer_episode_counts_and_seeds_are_rejected(medium_policies):
+    p = medium_policies["mountaincar"]
+    with pytest.raises(ValueError, match="episodes must be a positive integer, got 2.0"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, episodes=2.0)
+    with pytest.raises(ValueError, match="seed must be a non-negative integer, got 1.5"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, seed=1.5)
+    with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, chunk_size=-3)

@@ -131,3 +131,19 @@ def test_evaluate_equals_replaying_the_policy_in_the_gymnasium_env(task_id, medi
                         break
             assert result.returns[latent_envs.find_task(task_id).id][i, j] == pytest.approx(total, abs=1e-9)
             assert result.lengths[latent_envs.find_task(task_id).id][i, j] == steps
+
+
+def test_replay_without_no_grad_is_exact_too(medium_policies):
+    """The policy module has trainable parameters; its actions must not change under autograd."""
+    policies = medium_policies["halfcheetah"][:2]
+    result = latent_envs.evaluate("HalfCheetahForward-v0", policies, seed=3)
+    fam = latent_envs.policy_family("halfcheetah", "medium")
+    env = gym.make("latent_envs/HalfCheetahForward-v0")
+    for i in range(2):
+        net = fam.to_module(policies[i])
+        obs, _ = env.reset(seed=3 + i)
+        total, done = 0.0, False
+        while not done:
+            obs, r, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).detach().numpy())
+            total, done = total + r, terminated or truncated
+        assert result.returns["HalfCheetahForward-v0"][i, 0] == total
