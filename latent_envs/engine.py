@@ -42,13 +42,24 @@ _DEFAULT_CHUNK = 1024
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 
 
+class _ByTask(dict):
+    """A dict keyed by short task id that also answers to ``latent_envs/<id>`` and
+    ``latent_envs:latent_envs/<id>``."""
+
+    def __missing__(self, key: str) -> np.ndarray:
+        short = key.split(":")[-1].removeprefix("latent_envs/") if isinstance(key, str) else key
+        if short == key or short not in self:
+            raise KeyError(key)
+        return self[short]
+
+
 @dataclass(frozen=True)
 class Evaluation:
     """Returns and lengths of ``N`` policies x ``episodes`` episodes, per task.
 
     ``returns[task]`` and ``lengths[task]`` are ``(N, episodes)`` arrays, keyed by the task id
-    without namespace (``"MountainCarSpeed-v0"``, as in ``tasks``); episode ``j`` of policy
-    ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
+    as in ``tasks`` (``"MountainCarSpeed-v0"``; the namespaced id works too); episode ``j`` of
+    policy ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
     """
 
     tasks: tuple[str, ...]
@@ -154,8 +165,8 @@ def evaluate(
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
-        returns={t: r.reshape(shape) for t, r in returns.items()},
-        lengths={t: n.reshape(shape) for t, n in lengths.items()},
+        returns=_ByTask({t: r.reshape(shape) for t, r in returns.items()}),
+        lengths=_ByTask({t: n.reshape(shape) for t, n in lengths.items()}),
         seed=seed,
         episodes=episodes,
     )

@@ -87,3 +87,12 @@ def test_non_integer_episode_counts_and_seeds_are_rejected(medium_policies):
         latent_envs.evaluate("MountainCarStandard-v0", p, seed=1.5)
     with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
         latent_envs.evaluate("MountainCarStandard-v0", p, chunk_size=-3)
+
+
+def test_results_answer_to_short_and_namespaced_ids(medium_policies):
+    result = latent_envs.evaluate("latent_envs/ReacherRadial-v0", medium_policies["reacher"][:2])
+    assert result.tasks == ("ReacherRadial-v0",)
+    assert result.returns["latent_envs/ReacherRadial-v0"] is result.returns["ReacherRadial-v0"]
+    assert result.lengths["latent_envs:latent_envs/ReacherRadial-v0"].shape == (2, 1)
+    with pytest.raises(KeyError):
+        result.returns["latent_envs/ReacherSpeed-v0"]
