@@ -52,7 +52,7 @@ def run_one(out: Path, k: int, seed: int, epochs: int) -> dict:
 
 
 def table(results: list[dict], key: str) -> list[str]:
-    lines = [f"| task | 1D | 2D | 3D | paper 1D / 2D / 3D |", "|---|---|---|---|---|"]
+    lines = ["| task | 1D | 2D | 3D | paper 1D / 2D / 3D |", "|---|---|---|---|---|"]
     for task in TASKS:
         cells = []
         for k in (1, 2, 3):

@@ -21,7 +21,6 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs.autoencoder import TrainConfig
 from latent_envs.novelty import knn
 from latent_envs.pretrain import pretrain
 from latent_envs.probes import action_signatures, probe_states
@@ -48,7 +47,7 @@ def main() -> None:
         decoder = pretrain("mountaincar", "medium", 10_000, latent_dim=2, seed=0, out=out, progress=False)
         total = time.perf_counter() - start
     t = decoder.card["timings_s"]
-    steps = sum(1 for _ in range(0, 7200, 64)) * 50
+    steps = len(range(0, 7200, 64)) * 50  # 80% of the 9,000 kept policies, batch 64, 50 epochs
     pairs = steps * 64 * 1000
     print(f"pipeline (10k Medium, 2D, 50 epochs): generate {t['generate']:.1f} s, novelty {t['novelty']:.1f} s, "
           f"train {t['train_this_run']:.1f} s, total {total:.1f} s (target <= 120 s)")

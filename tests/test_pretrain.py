@@ -15,7 +15,7 @@ import pytest
 import torch
 from torch import nn
 
-from latent_envs import evaluate, load_family, policy_family
+from latent_envs import evaluate, policy_family
 from latent_envs.autoencoder import BehaviourAutoencoder, TrainConfig, train_autoencoder
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
@@ -551,3 +551,12 @@ def test_cli_evaluate_of_a_missing_folder_is_an_error(tmp_path, capsys):
     assert main(["evaluate", str(missing)]) == 2
     err = capsys.readouterr().err
     assert "error" in err and str(missing) in err
+
+
+def test_decode_torch_is_decode_and_differentiable(pretrained):
+    _, decoder = pretrained
+    z = torch.tensor([[0.3, -0.2], [0.1, 0.5]], requires_grad=True)
+    params = decoder.decode_torch(z)
+    np.testing.assert_allclose(params.detach().numpy(), decoder.decode(z.detach().numpy()), rtol=1e-6, atol=1e-6)
+    params.sum().backward()
+    assert z.grad is not None and z.grad.abs().sum() > 0
