@@ -37,6 +37,11 @@ class TaskSpec:
         """The full Gymnasium id, e.g. ``"latent_envs/HopperJump-v0"``."""
         return f"{NAMESPACE}/{self.id}"
 
+    @property
+    def latent_env_id(self) -> str:
+        """The id of its latent twin, e.g. ``"latent_envs/LatentHopperJump-v0"``."""
+        return f"{NAMESPACE}/Latent{self.id}"
+
 
 @dataclass(frozen=True)
 class FamilySpec:
@@ -50,6 +55,7 @@ class FamilySpec:
     observation_high: np.ndarray
     observation_names: tuple[str, ...]
     policy_sizes: Mapping[str, tuple[int, ...]]
+    latent_decoder: str  #: the bundled decoder of the family's latent tasks
     parameters: Mapping[str, Any]
     tasks: Mapping[str, TaskSpec]
 
@@ -93,6 +99,7 @@ def load_family(name: str) -> FamilySpec:
         observation_high=high,
         observation_names=tuple(bounds["names"]),
         policy_sizes=MappingProxyType({k: tuple(v) for k, v in raw["policy_sizes"].items()}),
+        latent_decoder=raw["latent_decoder"],
         parameters=MappingProxyType(dict(raw["parameters"])),
         tasks=MappingProxyType(tasks),
     )

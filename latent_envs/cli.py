@@ -73,6 +73,18 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _optimize(args: argparse.Namespace) -> int:
+    from .optimize import optimize
+
+    result = optimize(args.env_id, args.decoder, args.algo, args.generations, args.seed, args.out,
+                      final_episodes=args.final_episodes, progress=not args.quiet)
+    print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
+    print(f"solution: latent code {np.round(result.latent_code, 4).tolist()}; return over "
+          f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}")
+    print(f"learning curve, solution and summary in {result.out}/")
+    return 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     for name in FAMILY_NAMES:
         spec = load_family(name)
@@ -137,6 +149,26 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(run=_evaluate)
+
+    from .optimize import ALGOS, QUICK_TRIAL
+
+    opt = sub.add_parser(
+        "optimize",
+        help="latent behaviour optimization of a task (no arguments: the quick Mountain Car trial)",
+        description="Search the latent codes of a latent task with PGPE, CMA-ES, PPO or SAC; evaluate "
+        "the solution on fresh episodes; write the learning curve (CSV + PNG), the solution (latent "
+        "code + decoded policy weights) and a summary. Without arguments: Latent PGPE on "
+        f"{QUICK_TRIAL} with the bundled Mountain Car Medium 2D decoder.",
+    )
+    opt.add_argument("env_id", nargs="?", default=QUICK_TRIAL, help=f"latent task id (default {QUICK_TRIAL})")
+    opt.add_argument("--decoder", help="bundled decoder name or path (default: the task's bundled decoder)")
+    opt.add_argument("--algo", choices=ALGOS, default="pgpe", help="search algorithm (default pgpe)")
+    opt.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
+    opt.add_argument("--seed", type=int, default=0, help="seed of the search and its episodes")
+    opt.add_argument("--final-episodes", type=int, default=100, help="episodes of the final evaluation")
+    opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>)")
+    opt.add_argument("--quiet", action="store_true", help="no progress bar")
+    opt.set_defaults(run=_optimize)
 
     tasks = sub.add_parser("tasks", help="list the registered task ids")
     tasks.set_defaults(run=_tasks)

@@ -8,8 +8,10 @@ the measured performance recovery once evaluated).
 
 from __future__ import annotations
 
+import copy
 import json
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -27,6 +29,7 @@ FORMAT = "latent-envs-decoder/1"
 #: Readings of the paper's "interquartile range for each dimension" (see docs/results.md)
 BOXES = ("minmax", "tukey", "iqr")
 DEFAULT_BOX = "minmax"
+_STORAGE = {torch.float32: "float32", torch.float16: "float16"}
 
 
 def _network(latent_dim: int, num_params: int) -> nn.Sequential:
@@ -46,6 +49,7 @@ class Decoder:
     def __init__(self, network: nn.Sequential, mean: torch.Tensor, std: torch.Tensor,
                  codes_quantiles: torch.Tensor, card: Mapping[str, Any]):
         self.network = network.eval()
+        self._network64 = copy.deepcopy(network).double().eval()
         self.mean, self.std = mean.float(), std.float()
         self.codes_quantiles = codes_quantiles.double()
         self.card = dict(card)
@@ -71,7 +75,11 @@ class Decoder:
         raise ValueError(f"unknown latent box {reading!r}; known: {', '.join(BOXES)}")
 
     def decode(self, z: np.ndarray | torch.Tensor) -> np.ndarray:
-        """Policy parameters ``(n, P)`` float32 for codes ``(n, k)`` (or ``(P,)`` for ``(k,)``)."""
+        """Policy parameters ``(n, P)`` float32 for codes ``(n, k)`` (or ``(P,)`` for ``(k,)``).
+
+        Computed in float64 and rounded: float32 matrix products round differently for
+        different batch sizes, and one ulp of a weight can change a whole episode.
+        """
         codes = torch.as_tensor(np.asarray(z, dtype=np.float32))
         single = codes.ndim == 1
         codes = codes.unsqueeze(0) if single else codes
@@ -79,8 +87,8 @@ class Decoder:
             raise ValueError(f"latent codes must have shape (n, {self.latent_dim}) or ({self.latent_dim},), got {tuple(np.shape(z))}")
         if not torch.isfinite(codes).all():
             raise ValueError("latent codes contain NaN or inf")
-        with torch.no_grad():
-            out = (self.network(codes) * self.std + self.mean).numpy()
+        with torch.no_grad():  # in float64, so that a code decodes the same alone or in any batch
+            out = (self._network64(codes.double()) * self.std.double() + self.mean.double()).float().numpy()
         return out[0] if single else out
 
     def decode_torch(self, z: torch.Tensor) -> torch.Tensor:
@@ -88,14 +96,22 @@ class Decoder:
         return self.network(z) * self.std + self.mean
 
     # -- files ----------------------------------------------------------------------------------
-    def save(self, folder: str | os.PathLike) -> Path:
-        """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each)."""
+    def save(self, folder: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Path:
+        """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each).
+
+        ``dtype=torch.float16`` halves the file (the network and the standardisation are
+        stored rounded; :meth:`load` computes in float32 either way).
+        """
+        if dtype not in _STORAGE:
+            raise ValueError(f"storage dtype must be one of {', '.join(_STORAGE.values())}, got {dtype}")
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        tensors = {f"network.{k}": v.contiguous() for k, v in self.network.state_dict().items()}
-        tensors.update(mean=self.mean.contiguous(), std=self.std.contiguous(), codes_quantiles=self.codes_quantiles.contiguous())
+        tensors = {f"network.{k}": v.to(dtype).contiguous() for k, v in self.network.state_dict().items()}
+        tensors.update(mean=self.mean.to(dtype).contiguous(), std=self.std.to(dtype).contiguous(),
+                       codes_quantiles=self.codes_quantiles.contiguous())
         atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
-        card = {"format": FORMAT, **self.card, "latent_dim": self.latent_dim, "num_params": self.family.num_params}
+        card = {"format": FORMAT, **self.card, "latent_dim": self.latent_dim, "num_params": self.family.num_params,
+                "storage": _STORAGE[dtype]}
         atomic_write(folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n"))
         self.card = {k: v for k, v in card.items() if k != "format"}
         return folder
@@ -150,7 +166,7 @@ class Decoder:
         if not (tensors["codes_quantiles"].diff(dim=0) >= 0).all():
             raise ValueError(f"{weights}: codes_quantiles must ascend (min, Q1, median, Q3, max)")
         card.pop("format")
-        return cls(network, tensors["mean"], tensors["std"], tensors["codes_quantiles"], card)
+        return cls(network, tensors["mean"].float(), tensors["std"].float(), tensors["codes_quantiles"], card)
 
 
 def _jsonable(value: Any) -> Any:
@@ -159,3 +175,27 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# -- bundled decoders ---------------------------------------------------------------------------
+_BUNDLE = "latent_envs.pretrained"
+
+
+def list_pretrained() -> list[str]:
+    """Names of the bundled decoders, ``<family>-<size>-<k>d`` (e.g. ``"hopper-medium-8d"``)."""
+    root = resources.files(_BUNDLE)
+    return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
+
+
+def load_decoder(decoder: "str | os.PathLike | Decoder") -> Decoder:
+    """A :class:`Decoder` from a bundled name (see :func:`list_pretrained`) or a path (a
+    ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is."""
+    if isinstance(decoder, Decoder):
+        return decoder
+    if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
+        bundled = resources.files(_BUNDLE).joinpath(decoder)
+        if not bundled.joinpath(CARD).is_file():
+            raise ValueError(f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path")
+        with resources.as_file(bundled) as folder:
+            return Decoder.load(folder)
+    return Decoder.load(decoder)

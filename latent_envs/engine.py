@@ -59,13 +59,14 @@ class Evaluation:
 
     ``returns[task]`` and ``lengths[task]`` are ``(N, episodes)`` arrays, keyed by the task id
     as in ``tasks`` (``"MountainCarSpeed-v0"``; the namespaced id works too); episode ``j`` of
-    policy ``i`` was started with ``reset(seed=seed + i * episodes + j)``.
+    policy ``i`` was started with ``reset(seed=seed + i * episodes + j)`` (or ``seed[i] + j``
+    for per-policy seeds).
     """
 
     tasks: tuple[str, ...]
     returns: Mapping[str, np.ndarray]
     lengths: Mapping[str, np.ndarray]
-    seed: int
+    seed: int | np.ndarray
     episodes: int
 
     def mean_returns(self) -> dict[str, np.ndarray]:
@@ -113,7 +114,7 @@ def evaluate(
     *,
     policy: str | MLPPolicyFamily | None = None,
     episodes: int = 1,
-    seed: int = 0,
+    seed: int | Sequence[int] | np.ndarray = 0,
     threads: int | None = None,
     chunk_size: int | None = None,
     progress: bool | None = None,
@@ -128,7 +129,8 @@ def evaluate(
         policy: the policy size (``"small"``, ``"medium"``, ``"large"``) or family; by default
             the size whose parameter count is ``P``.
         episodes: episodes per policy.
-        seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``.
+        seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``;
+            or ``(N,)`` seeds, one per policy: its episode ``j`` starts at ``seed[i] + j``.
         threads: MuJoCo simulation threads (default: all CPUs).
         chunk_size: episodes simulated at once (default: fit in memory and cache).
         progress: show a progress bar (default: when writing to a terminal).
@@ -143,7 +145,12 @@ def evaluate(
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {getattr(policies, 'shape', None)}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
     policy_fam.check(policies)
-    for name, value, low in (("episodes", episodes, 1), ("seed", seed, 0), ("chunk_size", chunk_size or 1, 1)):
+    per_policy = not isinstance(seed, (int, np.integer))
+    base = np.asarray(seed) if per_policy else None
+    if per_policy and (base.shape != (policies.shape[0],) or base.dtype.kind not in "iu" or (base < 0).any()):
+        raise ValueError(f"seed must be a non-negative integer or {policies.shape[0]} of them (one per policy), got {seed!r}")
+    for name, value, low in (("episodes", episodes, 1), ("seed", 0 if per_policy else seed, 0),
+                             ("chunk_size", chunk_size or 1, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             kind = "a positive" if low else "a non-negative"
             raise ValueError(f"{name} must be {kind} integer, got {value!r}")
@@ -155,19 +162,20 @@ def evaluate(
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
     capacity = max(1, min(chunk_size or _CHUNK.get(family, _DEFAULT_CHUNK), limit, total))
     source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
+    starts = np.arange(episodes) + (base[:, None] if per_policy else seed + episodes * np.arange(n_policies)[:, None])
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
     with tqdm(total=total, unit="episode", desc=f"evaluate {family}", leave=False,
               disable=(not progress) if progress is not None else None) as bar:
         sim = make_simulator(family, capacity, threads)
         with _torch_threads(sim.torch_threads or torch.get_num_threads()):
-            _run(sim, policy_fam, source, episodes, seed, compiled, spec.max_episode_steps, returns, lengths, bar.update)
+            _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, spec.max_episode_steps, returns, lengths, bar.update)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
         returns=_ByTask({t: r.reshape(shape) for t, r in returns.items()}),
         lengths=_ByTask({t: n.reshape(shape) for t, n in lengths.items()}),
-        seed=seed,
+        seed=base.copy() if per_policy else seed,
         episodes=episodes,
     )
 
@@ -187,7 +195,7 @@ def _run(
     family: MLPPolicyFamily,
     policies: np.ndarray,
     episodes: int,
-    seed: int,
+    seeds: np.ndarray,
     tasks: list[Task],
     horizon: int,
     out_returns: dict[str, np.ndarray],
@@ -217,7 +225,7 @@ def _run(
         eps = np.arange(queued, queued + len(slots))
         queued += len(slots)
         params[slots] = torch.from_numpy(np.asarray(policies[eps // episodes], dtype=np.float32))
-        sim.start(slots, seed + eps)
+        sim.start(slots, seeds[eps])
         ret[slots], steps[slots], running[slots], episode_of[slots] = 0.0, 0, True, eps
 
     active = np.arange(min(capacity, total))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -68,19 +69,30 @@ def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
     return float("nan") if span <= 0 else (ub_latent - lb_dataset) / span
 
 
+def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None) -> dict[str, np.ndarray]:
+    """One-episode return of every kept policy of ``dataset``, per task of its family."""
+    tasks = list(load_family(dataset.family).tasks)
+    data = evaluate(tasks, dataset.params(), policy=dataset.policy_family, seed=seed, progress=progress)
+    return {t: data.returns[t][:, 0] for t in tasks}
+
+
 def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT_BOX, seed: int = 0,
-                    progress: bool | None = None) -> LatentEvaluation:
+                    progress: bool | None = None,
+                    dataset_scores: Mapping[str, np.ndarray] | None = None) -> LatentEvaluation:
     """Score the decoded grid and the dataset's policies on every task of the family (one
-    episode each; episode seeds as :func:`latent_envs.evaluate`)."""
+    episode each; episode seeds as :func:`latent_envs.evaluate`). ``dataset_scores``, the
+    :func:`dataset_returns` of the same dataset and seed, skips the dataset's rollouts."""
     if (dataset.family, dataset.size) != (decoder.card["family"], decoder.card["size"]):
         raise ValueError(f"dataset of {dataset.family}-{dataset.size} policies, decoder of "
                          f"{decoder.card['family']}-{decoder.card['size']}")
     tasks = list(load_family(dataset.family).tasks)
     codes = latent_grid(decoder, box, seed)
     latent = evaluate(tasks, decoder.decode(codes), policy=decoder.family, seed=seed, progress=progress)
-    data = evaluate(tasks, dataset.params(), policy=decoder.family, seed=seed, progress=progress)
-    return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks},
-                            {t: data.returns[t][:, 0] for t in tasks}, box)
+    if dataset_scores is None:
+        dataset_scores = dataset_returns(dataset, seed, progress)
+    elif set(dataset_scores) != set(tasks) or any(len(dataset_scores[t]) != len(dataset) for t in tasks):
+        raise ValueError(f"dataset_scores must hold {len(dataset)} returns for each of {', '.join(tasks)}")
+    return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks}, dict(dataset_scores), box)
 
 
 def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: str = "") -> list[Path]:

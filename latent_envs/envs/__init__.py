@@ -28,19 +28,26 @@ def make_simulator(family: str, capacity: int, threads: int = 0) -> Simulator:
 
 
 def register_tasks() -> None:
-    """Register every catalogue task as ``latent_envs/<Task>-v0`` (idempotent)."""
+    """Register every catalogue task as ``latent_envs/<Task>-v0`` and its latent twin
+    ``latent_envs/Latent<Task>-v0`` (decoder: the family's bundled one; idempotent)."""
     for family in FAMILY_NAMES:
         env_cls = ENV_CLASSES[family]
         spec = load_family(family)
         for task in spec.tasks.values():
-            if task.env_id in gym.registry:
-                continue
-            gym.register(
-                id=task.env_id,
-                entry_point=f"{env_cls.__module__}:{env_cls.__name__}",
-                kwargs={"task": task.id},
-                max_episode_steps=spec.max_episode_steps,
-            )
+            if task.env_id not in gym.registry:
+                gym.register(
+                    id=task.env_id,
+                    entry_point=f"{env_cls.__module__}:{env_cls.__name__}",
+                    kwargs={"task": task.id},
+                    max_episode_steps=spec.max_episode_steps,
+                )
+            if task.latent_env_id not in gym.registry:
+                gym.register(
+                    id=task.latent_env_id,
+                    entry_point="latent_envs.latent_env:LatentActionEnv",
+                    vector_entry_point="latent_envs.latent_env:LatentVectorEnv",
+                    kwargs={"env": task.env_id, "decoder": spec.latent_decoder},
+                )
 
 
 __all__ = [

@@ -1,0 +1,244 @@
+"""Latent behaviour optimization as a Gymnasium problem: the action is a latent code.
+
+:class:`LatentActionEnv` wraps a task env and a :class:`~latent_envs.Decoder`. One step decodes
+the action ``z`` into the weights of a policy, runs that policy for ``episodes`` full episodes of
+the task and returns their mean return: a one-step episode (a contextual-free bandit), so any
+black-box optimizer or SB3 algorithm searches the latent behaviour space. :class:`LatentVectorEnv`
+evaluates ``num_envs`` codes in one batched rollout of :func:`latent_envs.evaluate`; it is the
+``vector_entry_point`` of every latent task id, so ``gym.make_vec(id, num_envs=64)`` is the fast
+path for population-based optimizers.
+
+## Description
+Every catalogue task ``<Task>-v0`` has a latent twin ``latent_envs/Latent<Task>-v0`` whose
+decoder defaults to the family's bundled one (``gym.make(id, decoder=NAME_OR_PATH)`` picks another).
+
+## Action Space
+``Box(-1, 1, (k,), float32)`` mapped affinely onto the decoder's latent box (``normalize_action=True``,
+SB3's convention), or the latent box itself. Actions outside the space are clipped onto it and
+``info["clipped"]`` says so; a NaN/inf or wrongly shaped action raises ``ValueError``.
+
+## Observation Space
+``Box(-1, 1, (1,), float32)``, always ``[0.0]``: the problem has no state.
+
+## Rewards
+The mean return of the decoded policy over ``episodes`` episodes of the task.
+
+## Starting State
+``reset(seed=s)`` makes the next step's episodes start as the task env's ``reset(seed=s + j)``,
+``j < episodes``; later steps draw their seeds from the env's ``np_random`` (seeded by ``s``).
+
+## Episode End
+Every step terminates (``terminated=True``, ``truncated=False``).
+
+## Info
+``latent_code`` (the code decoded, after mapping and clipping), ``clipped``, ``episode_seed``,
+``episode_returns`` and ``episode_lengths`` (``(episodes,)``), and ``task_returns``: the mean
+return of every task of the family that ends on the same condition (the same trajectories score
+them all), keyed by task id.
+
+## Example
+>>> import gymnasium as gym, latent_envs
+>>> env = gym.make("latent_envs/LatentMountainCarStandard-v0")
+>>> obs, info = env.reset(seed=0)
+>>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+>>> terminated, sorted(info["task_returns"])
+(True, ['MountainCarHeight-v0', 'MountainCarSpeed-v0', 'MountainCarStandard-v0'])
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .catalogue import find_task, load_family
+from .decoder import Decoder, load_decoder
+from .engine import evaluate
+from .envs import Task
+
+DecoderLike = Decoder | str | os.PathLike
+_OBS = np.zeros(1, dtype=np.float32)
+_SEED_RANGE = 2**31
+
+
+class _LatentProblem:
+    """What the single and the vector form share: the decoder, the action map, the tasks."""
+
+    def __init__(self, task: Task | None, decoder: DecoderLike, episodes: int, normalize_action: bool,
+                 observation_space: spaces.Space, action_space: spaces.Space, env_name: str):
+        if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
+            raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+        self.decoder = load_decoder(decoder)
+        family = self.decoder.family
+        obs_shape, act_shape = getattr(observation_space, "shape", None), getattr(action_space, "shape", None)
+        if obs_shape != (family.observation_dim,) or act_shape != (family.action_dim,):
+            raise ValueError(
+                f"decoder {self.decoder!r} makes policies for {family.observation_dim} observations -> "
+                f"{family.action_dim} actions; env {env_name} has observation shape {obs_shape} and action "
+                f"shape {act_shape}")
+        if task is not None and task.spec.family != family.env_family:
+            raise ValueError(f"decoder {self.decoder!r} is for {family.env_family}; env {env_name} is a {task.spec.family} task")
+        self.task, self.episodes, self.normalize_action = task, int(episodes), bool(normalize_action)
+        # The tasks one trajectory scores: those ending on the same condition as this one.
+        self.tasks = [] if task is None else [
+            Task.from_id(t.id) for t in load_family(task.spec.family).tasks.values()
+            if t.terminates_when == task.spec.terminates_when]
+        self.low, self.high = (b.astype(np.float32) for b in self.decoder.latent_box())
+        k = self.decoder.latent_dim
+        self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
+                             else spaces.Box(self.low, self.high, dtype=np.float32))
+
+    def codes(self, actions: Any, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Latent codes ``batch + (k,)`` and whether each was clipped, from actions."""
+        k = self.decoder.latent_dim
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != batch + (k,):
+            raise ValueError(f"action must have shape {batch + (k,)} (latent dimension {k}), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action contains NaN or inf: {actions!r}")
+        space = self.action_space
+        clipped = ((a < space.low) | (a > space.high)).any(axis=-1)
+        a = np.clip(a, space.low, space.high)
+        if self.normalize_action:
+            a = self.low + (a + 1.0) * 0.5 * (self.high - self.low)
+        return a.astype(np.float32), clipped
+
+
+class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A task env seen through a decoder: the action is a latent code, one step one evaluation.
+
+    Args:
+        env: the task env (an id such as ``"latent_envs/MountainCarStandard-v0"``, or an env
+            whose episodes end by themselves, e.g. made by ``gym.make``).
+        decoder: a :class:`~latent_envs.Decoder`, a bundled name or a path.
+        episodes: episodes per evaluation; the reward is their mean return.
+        normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
+
+    See :mod:`latent_envs.latent_env` for the spaces, seeding and info.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, env: gym.Env | str, decoder: DecoderLike, episodes: int = 1, normalize_action: bool = True):
+        self.env = gym.make(env) if isinstance(env, str) else env
+        task = getattr(self.env.unwrapped, "task", None)
+        self._problem = _LatentProblem(task if isinstance(task, Task) else None, decoder, episodes, normalize_action,
+                                       self.env.observation_space, self.env.action_space,
+                                       self.env.spec.id if self.env.spec else repr(self.env))
+        self.decoder = self._problem.decoder
+        self.episodes = self._problem.episodes
+        self.action_space = self._problem.action_space
+        self.observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self._pending_seed: int | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self._pending_seed = seed
+        return _OBS.copy(), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        problem = self._problem
+        code, clipped = problem.codes(action, ())
+        seed = self._pending_seed if self._pending_seed is not None else int(self.np_random.integers(_SEED_RANGE))
+        self._pending_seed = None
+        net = self.decoder.family.to_module(self.decoder.decode(code))
+        returns = {t.spec.id: np.zeros(self.episodes) for t in problem.tasks}
+        own = np.zeros(self.episodes)
+        lengths = np.zeros(self.episodes, dtype=np.int64)
+        for j in range(self.episodes):
+            obs, _ = self.env.reset(seed=seed + j)
+            done = False
+            while not done:
+                with torch.no_grad():
+                    act = net(torch.as_tensor(obs)).numpy()
+                obs, reward, terminated, truncated, info = self.env.step(act)
+                own[j] += reward
+                lengths[j] += 1
+                if problem.tasks:  # score the other tasks on the same step's features
+                    features = {k: np.asarray(v)[None] for k, v in info.items()}
+                    for task in problem.tasks:
+                        returns[task.spec.id][j] += task.score(features)[0][0]
+                done = terminated or truncated
+        info = {"latent_code": code, "clipped": bool(clipped), "episode_seed": seed,
+                "episode_returns": own, "episode_lengths": lengths,
+                "task_returns": {t: float(r.mean()) for t, r in returns.items()}}
+        return _OBS.copy(), float(own.mean()), True, False, info
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class LatentVectorEnv(VectorEnv):
+    """``num_envs`` :class:`LatentActionEnv` of one task evaluated in one batched rollout.
+
+    Sub-env ``i`` behaves as ``LatentActionEnv`` reset with ``seed + i`` and auto-reset after
+    every step (``AutoresetMode.SAME_STEP``: each step evaluates every action; the episode's
+    info is in ``info["final_info"]``), so its rewards equal those of
+    ``gym.vector.SyncVectorEnv`` over single envs in that mode.
+
+    Args:
+        env: a task id, e.g. ``"latent_envs/MountainCarStandard-v0"``.
+        decoder, episodes, normalize_action: as for :class:`LatentActionEnv`.
+        num_envs: codes evaluated per step.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1,
+                 normalize_action: bool = True, max_episode_steps: int | None = None):
+        if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not isinstance(env, str):
+            raise ValueError(f"env must be a latent-envs task id, got {type(env).__name__}")
+        spec = find_task(env)
+        task = Task.from_id(spec.id)
+        single = gym.make(spec.env_id)  # for its spaces
+        self._problem = _LatentProblem(task, decoder, episodes, normalize_action, single.observation_space,
+                                       single.action_space, spec.env_id)
+        single.close()
+        self.decoder = self._problem.decoder
+        self.episodes = self._problem.episodes
+        self.num_envs = int(num_envs)
+        self.single_action_space = self._problem.action_space
+        self.single_observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._pending: list[int | None] = [None] * self.num_envs
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        seeds = [None if seed is None else seed + i for i in range(self.num_envs)] if seed is None or isinstance(
+            seed, (int, np.integer)) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"reset needs {self.num_envs} seeds, got {len(seeds)}")
+        for i, s in enumerate(seeds):
+            if s is not None:
+                self._rngs[i] = np.random.default_rng(s)  # what gym.Env.reset(seed=s) does
+            self._pending[i] = s
+        return np.zeros((self.num_envs, 1), dtype=np.float32), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        problem = self._problem
+        codes, clipped = problem.codes(actions, (self.num_envs,))
+        seeds = np.array([p if p is not None else int(rng.integers(_SEED_RANGE))
+                          for p, rng in zip(self._pending, self._rngs)], dtype=np.int64)
+        self._pending = [None] * self.num_envs
+        result = evaluate([t.spec.id for t in problem.tasks], self.decoder.decode(codes), policy=self.decoder.family,
+                          episodes=self.episodes, seed=seeds, progress=False)
+        own = result.returns[problem.task.spec.id]
+        lengths = result.lengths[problem.task.spec.id]
+        obs = np.zeros((self.num_envs, 1), dtype=np.float32)
+        infos: dict[str, Any] = {}
+        for i in range(self.num_envs):
+            info = {"latent_code": codes[i], "clipped": bool(clipped[i]), "episode_seed": int(seeds[i]),
+                    "episode_returns": own[i].copy(), "episode_lengths": lengths[i].copy(),
+                    "task_returns": {t: float(result.returns[t][i].mean()) for t in result.tasks}}
+            infos = self._add_info(infos, {"final_obs": _OBS.copy(), "final_info": info}, i)
+        return (obs, own.mean(axis=1), np.ones(self.num_envs, dtype=bool), np.zeros(self.num_envs, dtype=bool), infos)

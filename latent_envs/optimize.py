@@ -1,0 +1,267 @@
+"""Latent behaviour optimization end to end: search a latent task, evaluate, save (``latent-envs optimize``).
+
+``optimize(ID)`` searches the latent codes of a latent task (``latent_envs/Latent<Task>-v0``) with
+one of four algorithms and writes, into ``out``:
+
+- ``curve.csv`` / ``curve.png``: per generation, the environment steps used so far, the best
+  and mean return of the generation's evaluations, and the current solution's return on
+  ``curve_episodes`` fresh episodes (evaluation steps are not counted as used);
+- ``solution.npz``: the solution's latent code, its action in the env's action space and the
+  decoded policy weights; ``summary.json``: the run and its final ``final_episodes``-episode return.
+
+Algorithms: ``pgpe`` (:class:`latent_envs.optim.PGPE`, the paper's settings per family),
+``cma`` (CMA-ES of the ``cma`` package; same population and initial spread), both on the vector
+env, one batched rollout per generation; ``ppo`` and ``sac`` (Stable-Baselines3 on
+:class:`~latent_envs.LatentActionEnv`, one code per step, ``generations x popsize`` steps).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from ._io import atomic_write
+from .catalogue import find_task
+from .engine import evaluate
+from .latent_env import LatentActionEnv, LatentVectorEnv
+from .optim import PAPER_SETTINGS, PGPE
+
+ALGOS = ("pgpe", "cma", "ppo", "sac")
+QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
+#: evaluation episodes start from seeds at and above this, disjoint from training episodes
+EVAL_SEED = 2**31
+
+
+@dataclass
+class OptimizeResult:
+    """What :func:`optimize` found and measured."""
+
+    env_id: str
+    algo: str
+    decoder: str
+    seed: int
+    latent_code: np.ndarray  #: the solution, in the decoder's latent space
+    action: np.ndarray  #: the same, in the env's action space
+    final_returns: np.ndarray  #: ``(final_episodes,)`` returns of the solution
+    env_steps: int  #: environment steps used by the search
+    curve: list[dict[str, float]] = field(default_factory=list)
+    out: Path | None = None
+
+    @property
+    def final_return(self) -> float:
+        return float(self.final_returns.mean())
+
+
+def _latent_id(env_id: str) -> tuple[str, str]:
+    """``(latent id, task id)`` of a latent id, or of a plain task id (taken as its twin)."""
+    short = env_id.split(":")[-1].removeprefix("latent_envs/")
+    task = find_task(short.removeprefix("Latent"))
+    return task.latent_env_id, task.id
+
+
+def optimize(
+    env_id: str = QUICK_TRIAL,
+    decoder: str | os.PathLike | None = None,
+    algo: str = "pgpe",
+    generations: int | None = None,
+    seed: int = 0,
+    out: str | os.PathLike | None = None,
+    final_episodes: int = 100,
+    curve_episodes: int = 10,
+    progress: bool | None = None,
+) -> OptimizeResult:
+    """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
+
+    Args:
+        env_id: a latent task id (a plain task id means its latent twin).
+        decoder: a bundled name or a path (default: the task's bundled decoder).
+        algo: one of :data:`ALGOS`.
+        generations: search generations (default: the paper's for the family); SB3 algorithms
+            take ``generations x popsize`` steps.
+        seed: seed of the search and its episodes.
+        out: output folder (default ``runs/optimize/<task>-<algo>-seed<seed>``).
+        final_episodes: episodes of the final evaluation.
+        curve_episodes: episodes of the per-generation evaluation of the current solution.
+        progress: a progress bar per generation (default: on a terminal).
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
+    latent_id, task_id = _latent_id(env_id)
+    family = find_task(task_id).family
+    settings = dict(PAPER_SETTINGS[family])
+    generations = settings.pop("generations") if generations is None else generations
+    if not isinstance(generations, int) or generations < 1:
+        raise ValueError(f"generations must be a positive integer, got {generations!r}")
+    kwargs = {} if decoder is None else {"decoder": decoder}
+    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
+    problem = envs._problem
+    name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
+    out = Path(out) if out is not None else Path("runs/optimize") / f"{task_id.removesuffix('-v0')}-{algo}-seed{seed}"
+
+    curve: list[dict[str, float]] = []
+    used = 0
+
+    def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
+        code, _ = problem.codes(action, ())
+        result = evaluate(task_id, problem.decoder.decode(code[None]), policy=problem.decoder.family,
+                          episodes=episodes, seed=seed_, progress=False)
+        return result.returns[task_id][0]
+
+    bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
+               disable=(not progress) if progress is not None else None)
+
+    def record(rewards: np.ndarray, steps: int, solution: np.ndarray) -> None:
+        nonlocal used
+        used += steps
+        g = len(curve)
+        current = float(score(solution, curve_episodes, EVAL_SEED + 1_000 * (g + 1)).mean()) if curve_episodes else float("nan")
+        curve.append({"generation": g + 1, "env_steps": used, "best": float(np.max(rewards)),
+                      "mean": float(np.mean(rewards)), "solution_return": current})
+        bar.update()
+        bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}", steps=used)
+
+    start = time.perf_counter()
+    try:
+        runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
+        solution = runner(algo, envs, settings, generations, seed, record)
+    finally:
+        bar.close()
+    final = score(solution, final_episodes, EVAL_SEED) if final_episodes else np.zeros(0)
+    code, _ = problem.codes(solution, ())
+    result = OptimizeResult(latent_id, algo, name, seed, code, np.asarray(solution, dtype=np.float32), final, used,
+                            curve, out)
+    _save(result, problem.decoder.decode(code), time.perf_counter() - start)
+    return result
+
+
+# -- the algorithms: each returns its solution (an action of the latent env) ----------------------
+Record = Callable[[np.ndarray, int, np.ndarray], None]
+
+
+def _steps(info: dict[str, Any]) -> int:
+    return int(info["final_info"]["episode_lengths"].sum())
+
+
+def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
+    es = PGPE(np.zeros(envs.single_action_space.shape), **settings, generations=generations, seed=seed)
+    envs.reset(seed=seed)
+    for _ in range(generations):
+        _, rewards, _, _, info = envs.step(es.ask())
+        es.tell(rewards)
+        record(rewards, _steps(info), es.center)
+    return es.center
+
+
+def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
+    cma = _require("cma", "cma")
+    space = envs.single_action_space
+    es = cma.CMAEvolutionStrategy(np.zeros(space.shape), settings["std_init"], {
+        "popsize": envs.num_envs, "seed": seed + 1,  # cma reads seed 0 as "random"
+        "bounds": [list(space.low), list(space.high)], "verbose": -9})
+    envs.reset(seed=seed)
+    for _ in range(generations):
+        candidates = np.asarray(es.ask())
+        _, rewards, _, _, info = envs.step(candidates)
+        es.tell(list(candidates), list(-rewards))
+        record(rewards, _steps(info), np.asarray(es.mean))
+    return np.asarray(es.mean)
+
+
+def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
+    sb3 = _require("stable_baselines3", "stable-baselines3")
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    popsize = envs.num_envs
+    problem = envs._problem
+    env = LatentActionEnv(problem.task.spec.env_id, envs.decoder, episodes=envs.episodes,
+                          normalize_action=problem.normalize_action)
+    if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
+        model = sb3.PPO("MlpPolicy", env, n_steps=2 * popsize, batch_size=2 * popsize, gamma=0.0, learning_rate=1e-3,
+                        seed=seed, verbose=0)
+    else:
+        model = sb3.SAC("MlpPolicy", env, learning_starts=2 * popsize, batch_size=32, gamma=0.0, learning_rate=1e-3,
+                        seed=seed, verbose=0)
+    obs0 = np.zeros((1,) + env.observation_space.shape, dtype=np.float32)
+
+    class Recorder(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rewards: list[float] = []
+            self.steps = 0
+
+        def _on_step(self) -> bool:
+            self.rewards.append(float(self.locals["rewards"][0]))
+            self.steps += int(self.locals["infos"][0]["episode_lengths"].sum())
+            if len(self.rewards) == popsize:
+                record(np.array(self.rewards), self.steps, model.predict(obs0, deterministic=True)[0][0])
+                self.rewards, self.steps = [], 0
+            return True
+
+    model.learn(total_timesteps=generations * popsize, callback=Recorder())
+    return model.predict(obs0, deterministic=True)[0][0]
+
+
+def _require(module: str, package: str) -> Any:
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ValueError(f"this algorithm needs {package}: pip install 'latent-envs[optim]'") from None
+
+
+# -- outputs ----------------------------------------------------------------------------------
+def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
+    out = result.out
+    out.mkdir(parents=True, exist_ok=True)
+    fields = ["generation", "env_steps", "best", "mean", "solution_return"]
+
+    def write_csv(tmp: str) -> None:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(result.curve)
+
+    atomic_write(out / "curve.csv", write_csv)
+
+    def write_npz(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, latent_code=result.latent_code, action=result.action, params=params,
+                     env_id=result.env_id, decoder=result.decoder)
+
+    atomic_write(out / "solution.npz", write_npz)
+    summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns")}
+    summary.update(latent_code=result.latent_code.tolist(), action=result.action.tolist(),
+                   final_return_mean=result.final_return, final_return_std=float(result.final_returns.std()),
+                   final_episodes=len(result.final_returns), seconds=round(seconds, 2))
+    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
+    plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}")
+
+
+def plot_curve(curve: list[dict[str, float]], path: Path, title: str) -> None:
+    """Return against environment steps: the generation's best and mean, and the solution's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [row["env_steps"] for row in curve]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(steps, [row["solution_return"] for row in curve], label="solution", lw=2)
+    ax.plot(steps, [row["best"] for row in curve], label="generation best", alpha=0.6)
+    ax.plot(steps, [row["mean"] for row in curve], label="generation mean", alpha=0.6)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("return")
+    ax.set_title(title, fontsize=9)
+    ax.legend()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
+    plt.close(fig)

@@ -1,0 +1,165 @@
+"""Train, export and measure the decoders bundled in ``pretrained/``.
+
+    python scripts/build_pretrained.py                  # every bundled decoder, in order
+    python scripts/build_pretrained.py hopper-medium-8d # only some
+
+Each decoder is made by the package's own pipeline (:func:`latent_envs.pretrain`, the same as
+``latent-envs pretrain``) in ``runs/pretrained/<name>/``, which keeps the dataset recipe and the
+per-epoch checkpoint: an interrupted build resumes where it stopped. The last-epoch decoder is
+then exported to ``pretrained/<name>/`` (float16 storage for the Large family), re-loaded from
+there, and its performance recovery per task measured *on the exported file* and written into its
+card (``decoder.json``) and a short ``README.md``. Decoders of one family, size and dataset share
+the dataset recipe and the dataset's returns (cached in ``runs/pretrained/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from latent_envs import Decoder, PolicyDataset, pretrain  # noqa: E402
+from latent_envs._io import atomic_write  # noqa: E402
+from latent_envs.latent_space import dataset_returns, evaluate_latent  # noqa: E402
+
+RUNS = ROOT / "runs" / "pretrained"
+OUT = ROOT / "pretrained"
+
+
+@dataclass(frozen=True)
+class Spec:
+    family: str
+    size: str
+    latent_dim: int
+    n: int = 10_000
+    seed: int = 0
+    float16: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"{self.family}-{self.size}-{self.latent_dim}d"
+
+    @property
+    def command(self) -> str:
+        return (f"latent-envs pretrain --env {self.family} --policy {self.size} --n {self.n} "
+                f"--latent-dim {self.latent_dim} --seed {self.seed} --out runs/pretrained/{self.name}")
+
+
+# In build order: the quick Mountain Car ones first, the Large one (about an hour on 2 cores) last.
+# Reacher uses 20k policies instead of the paper's 100k (CPU budget; see pretrained/README.md).
+SPECS = (
+    [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
+    + [Spec("mountaincar", "small", 3)]
+    + [Spec("reacher", "medium", k, n=20_000) for k in (2, 3, 5, 8)]
+    + [Spec("halfcheetah", "medium", k) for k in (5, 8, 16)]
+    + [Spec("hopper", "medium", k) for k in (5, 8, 16)]
+    + [Spec("mountaincar", "large", 2, float16=True)]
+)
+
+
+def _dataset_scores(spec: Spec, dataset: PolicyDataset) -> dict[str, np.ndarray]:
+    cache = RUNS / f"returns-{spec.family}-{spec.size}-n{spec.n}-seed{spec.seed}.npz"
+    if cache.exists():
+        with np.load(cache) as f:
+            return {k: f[k] for k in f.files}
+    scores = dataset_returns(dataset, seed=0)
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
+            np.savez(f, **scores)
+
+    atomic_write(cache, write)
+    return scores
+
+
+def _markdown(spec: Spec, card: dict) -> str:
+    rec = card["recovery"]
+    rows = "\n".join(f"| `{task}` | {lb:.2f} | {ub:.2f} | {ubl:.2f} | {r:.2f} |"
+                     for task, (lb, ub, ubl, r) in rec["bounds"].items())
+    return f"""# {spec.name}
+
+A {card['latent_dim']}-dimensional latent space of {spec.family} {spec.size} policies
+({card['num_params']:,} parameters), bundled with latent-envs.
+
+```python
+decoder = latent_envs.load_decoder("{spec.name}")
+```
+
+- Made with: `{spec.command}` (last epoch of {card['training']['epochs']}; final train loss
+  {card['losses']['train']:.4g}, hold-out {card['losses']['holdout']:.4g}).
+- Dataset: {card['dataset']['n']:,} random policies (seed {card['dataset']['seed']}), the
+  {card['dataset']['kept']:,} most novel kept ({card['dataset']['k']}-NN novelty).
+- Stored as {card['storage']}; latent box (`{card['latent_box']}` of the training codes):
+  low {np.round(rec['box_low'], 3).tolist()}, high {np.round(rec['box_high'], 3).tolist()}.
+
+## Performance recovery (measured on this file)
+
+{rec['codes']:,} decoded policies ({rec['grid']}) and the dataset's policies, one episode each
+(episode seed {rec['episode_seed']}); recovery = (ub_L - lb_D) / (ub_D - lb_D).
+
+| task | lb_D | ub_D | ub_L | recovery |
+|---|---:|---:|---:|---:|
+{rows}
+"""
+
+
+def build(spec: Spec, force: bool = False) -> None:
+    target = OUT / spec.name
+    card_path = target / "decoder.json"
+    if not force and card_path.exists() and "recovery" in json.loads(card_path.read_text()):
+        print(f"{spec.name}: done")
+        return
+    run = RUNS / spec.name
+    run.mkdir(parents=True, exist_ok=True)
+    sibling = next((RUNS / s.name / "dataset.npz" for s in SPECS
+                    if (s.family, s.size, s.n, s.seed) == (spec.family, spec.size, spec.n, spec.seed)
+                    and s != spec and (RUNS / s.name / "dataset.npz").exists()), None)
+    if sibling is not None and not (run / "dataset.npz").exists():
+        shutil.copy(sibling, run / "dataset.npz")
+    start = time.perf_counter()
+    pretrain(spec.family, spec.size, spec.n, spec.latent_dim, spec.seed, run)
+    print(f"{spec.name}: trained ({time.perf_counter() - start:.0f} s this run)", flush=True)
+    Decoder.load(run).save(target, dtype=torch.float16 if spec.float16 else torch.float32)
+    shipped = Decoder.load(target)
+    dataset = PolicyDataset.load(run / "dataset.npz")
+    start = time.perf_counter()
+    result = evaluate_latent(shipped, dataset, seed=0, dataset_scores=_dataset_scores(spec, dataset))
+    low, high = shipped.latent_box()
+    bounds = {t: (lb, ub, ubl, r) for (t, (lb, ub, ubl)), r in zip(result.bounds().items(), result.recovery().values())}
+    shipped.card["recovery"] = {
+        "box": result.box, "episode_seed": 0, "codes": len(result.codes),
+        "grid": "uniform random codes in the box" if spec.latent_dim > 3 else "a regular grid over the box",
+        "box_low": low.tolist(), "box_high": high.tolist(), "tasks": result.recovery(), "bounds": bounds,
+    }
+    shipped.card.pop("history", None)  # the per-epoch losses stay in runs/; the card keeps the final ones
+    shipped.card.pop("timings_s", None)
+    shipped.save(target, dtype=torch.float16 if spec.float16 else torch.float32)
+    atomic_write(target / "README.md", lambda tmp: Path(tmp).write_text(_markdown(spec, shipped.card)))
+    print(f"{spec.name}: exported, recovery measured in {time.perf_counter() - start:.0f} s")
+    print(result.table(), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("names", nargs="*", help="bundled names (default: all, in build order)")
+    parser.add_argument("--force", action="store_true", help="re-export and re-measure finished ones")
+    args = parser.parse_args()
+    known = {s.name: s for s in SPECS}
+    unknown = [n for n in args.names if n not in known]
+    if unknown:
+        parser.error(f"unknown names {unknown}; known: {', '.join(known)}")
+    for name in args.names or known:
+        build(known[name], args.force)
+
+
+if __name__ == "__main__":
+    main()
