@@ -98,7 +98,8 @@ def optimize(
     latent_id, task_id = _latent_id(env_id)
     family = find_task(task_id).family
     settings = dict(PAPER_SETTINGS[family])
-    generations = settings.pop("generations") if generations is None else generations
+    planned = settings.pop("generations")
+    generations = planned if generations is None else generations
     if not isinstance(generations, int) or generations < 1:
         raise ValueError(f"generations must be a positive integer, got {generations!r}")
     kwargs = {} if decoder is None else {"decoder": decoder}
