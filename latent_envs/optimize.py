@@ -173,8 +173,8 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
         candidates = np.asarray(es.ask())
         _, rewards, _, _, info = envs.step(candidates)
         es.tell(list(candidates), list(-rewards))
-        record(rewards, _steps(info), np.asarray(es.mean))
-    return np.asarray(es.mean)
+        record(rewards, _steps(info), np.asarray(es.result.xfavorite))
+    return np.asarray(es.result.xfavorite)
 
 
 def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
