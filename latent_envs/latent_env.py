@@ -94,12 +94,14 @@ class _LatentProblem:
         self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
                              else spaces.Box(self.low, self.high, dtype=np.float32))
 
-    def codes(self, actions: Any, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """Latent codes ``batch + (k,)`` and whether each was clipped, from actions."""
+    def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Latent codes ``batch + (k,)`` and whether each was clipped, from actions (of any
+        leading shape when ``batch`` is None)."""
         k = self.decoder.latent_dim
         a = np.asarray(actions, dtype=np.float64)
-        if a.shape != batch + (k,):
-            raise ValueError(f"action must have shape {batch + (k,)} (latent dimension {k}), got {a.shape}")
+        expected = (a.shape[:-1] if batch is None and a.ndim else batch or ()) + (k,)
+        if a.shape != expected:
+            raise ValueError(f"action must have shape {expected} (latent dimension {k}), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"action contains NaN or inf: {actions!r}")
         space = self.action_space
@@ -133,9 +135,14 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                                        self.env.spec.id if self.env.spec else repr(self.env))
         self.decoder = self._problem.decoder
         self.episodes = self._problem.episodes
+        self.normalize_action = self._problem.normalize_action
         self.action_space = self._problem.action_space
         self.observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
         self._pending_seed: int | None = None
+
+    def latent_code(self, action: np.ndarray) -> np.ndarray:
+        """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
+        return self._problem.codes(action)[0]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -204,6 +211,8 @@ class LatentVectorEnv(VectorEnv):
         single.close()
         self.decoder = self._problem.decoder
         self.episodes = self._problem.episodes
+        self.normalize_action = self._problem.normalize_action
+        self.task_id = spec.env_id  #: the task env's id, e.g. "latent_envs/HopperJump-v0"
         self.num_envs = int(num_envs)
         self.single_action_space = self._problem.action_space
         self.single_observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
@@ -211,6 +220,10 @@ class LatentVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(self.num_envs)]
         self._pending: list[int | None] = [None] * self.num_envs
+
+    def latent_code(self, action: np.ndarray) -> np.ndarray:
+        """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
+        return self._problem.codes(action)[0]
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:

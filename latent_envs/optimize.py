@@ -104,7 +104,7 @@ def optimize(
         raise ValueError(f"generations must be a positive integer, got {generations!r}")
     kwargs = {} if decoder is None else {"decoder": decoder}
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
-    problem = envs._problem
+    dec = envs.decoder
     name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
     out = Path(out) if out is not None else Path("runs/optimize") / f"{task_id.removesuffix('-v0')}-{algo}-seed{seed}"
 
@@ -112,9 +112,8 @@ def optimize(
     used = 0
 
     def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
-        code, _ = problem.codes(action, ())
-        result = evaluate(task_id, problem.decoder.decode(code[None]), policy=problem.decoder.family,
-                          episodes=episodes, seed=seed_, progress=False)
+        params = dec.decode(envs.latent_code(action)[None])
+        result = evaluate(task_id, params, policy=dec.family, episodes=episodes, seed=seed_, progress=False)
         return result.returns[task_id][0]
 
     bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
@@ -137,10 +136,10 @@ def optimize(
     finally:
         bar.close()
     final = score(solution, final_episodes, EVAL_SEED) if final_episodes else np.zeros(0)
-    code, _ = problem.codes(solution, ())
+    code = envs.latent_code(solution)
     result = OptimizeResult(latent_id, algo, name, seed, code, np.asarray(solution, dtype=np.float32), final, used,
                             curve, out)
-    _save(result, problem.decoder.decode(code), time.perf_counter() - start)
+    _save(result, dec.decode(code), time.perf_counter() - start)
     return result
 
 
@@ -182,9 +181,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     from stable_baselines3.common.callbacks import BaseCallback
 
     popsize = envs.num_envs
-    problem = envs._problem
-    env = LatentActionEnv(problem.task.spec.env_id, envs.decoder, episodes=envs.episodes,
-                          normalize_action=problem.normalize_action)
+    env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action)
     if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
         model = sb3.PPO("MlpPolicy", env, n_steps=2 * popsize, batch_size=2 * popsize, gamma=0.0, learning_rate=1e-3,
                         seed=seed, verbose=0)

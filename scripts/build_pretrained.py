@@ -55,14 +55,16 @@ class Spec:
                 f"--latent-dim {self.latent_dim} --seed {self.seed} --out runs/pretrained/{self.name}")
 
 
-# In build order: the quick Mountain Car ones first, the Large one (about an hour on 2 cores) last.
-# Reacher uses 20k policies instead of the paper's 100k (CPU budget; see pretrained/README.md).
+# In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
+# then the rest; the Large one (about an hour on 2 cores) last. Reacher uses 10k policies, not the
+# paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
 SPECS = (
     [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
     + [Spec("mountaincar", "small", 3)]
-    + [Spec("reacher", "medium", k, n=20_000) for k in (2, 3, 5, 8)]
-    + [Spec("halfcheetah", "medium", k) for k in (5, 8, 16)]
-    + [Spec("hopper", "medium", k) for k in (5, 8, 16)]
+    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8), Spec("hopper", "medium", 8)]
+    + [Spec("reacher", "medium", k) for k in (2, 3, 8)]
+    + [Spec("halfcheetah", "medium", k) for k in (5, 16)]
+    + [Spec("hopper", "medium", k) for k in (5, 16)]
     + [Spec("mountaincar", "large", 2, float16=True)]
 )
 
@@ -148,11 +150,41 @@ def build(spec: Spec, force: bool = False) -> None:
     print(result.table(), flush=True)
 
 
+def table() -> str:
+    """A markdown table of the finished bundled decoders and their recovery per task."""
+    lines = ["| name | P | k | dataset | size | recovery per task (measured on the shipped file) |",
+             "|---|---:|---:|---:|---:|---|"]
+    for spec in sorted(SPECS, key=lambda s: (s.family, s.size, s.latent_dim)):
+        card_path = OUT / spec.name / "decoder.json"
+        if not card_path.exists():
+            lines.append(f"| `{spec.name}` | | {spec.latent_dim} | {spec.n:,} | | not built yet |")
+            continue
+        card = json.loads(card_path.read_text())
+        size = (OUT / spec.name / "decoder.safetensors").stat().st_size
+        rec = ", ".join(f"{t.removeprefix(_title(spec.family)).removesuffix('-v0').lower()} {r:.2f}"
+                        for t, r in card["recovery"]["tasks"].items())
+        lines.append(f"| `{spec.name}` | {card['num_params']:,} | {card['latent_dim']} | {card['dataset']['n']:,} | "
+                     f"{_bytes(size)}{' (float16)' if card['storage'] == 'float16' else ''} | {rec} |")
+    return "\n".join(lines)
+
+
+def _bytes(size: int) -> str:
+    return f"{size / 1e6:.1f} MB" if size >= 1e6 else f"{size / 1e3:.0f} kB"
+
+
+def _title(family: str) -> str:
+    return {"mountaincar": "MountainCar", "reacher": "Reacher", "hopper": "Hopper", "halfcheetah": "HalfCheetah"}[family]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("names", nargs="*", help="bundled names (default: all, in build order)")
     parser.add_argument("--force", action="store_true", help="re-export and re-measure finished ones")
+    parser.add_argument("--table", action="store_true", help="print the markdown table of finished decoders")
     args = parser.parse_args()
+    if args.table:
+        print(table())
+        return
     known = {s.name: s for s in SPECS}
     unknown = [n for n in args.names if n not in known]
     if unknown:
