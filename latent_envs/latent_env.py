@@ -2,7 +2,7 @@
 
 :class:`LatentActionEnv` wraps a task env and a :class:`~latent_envs.Decoder`. One step decodes
 the action ``z`` into the weights of a policy, runs that policy for ``episodes`` full episodes of
-the task and returns their mean return: a one-step episode (a contextual-free bandit), so any
+the task and returns their mean return: a one-step episode (a bandit with no context), so any
 black-box optimizer or SB3 algorithm searches the latent behaviour space. :class:`LatentVectorEnv`
 evaluates ``num_envs`` codes in one batched rollout of :func:`latent_envs.evaluate`; it is the
 ``vector_entry_point`` of every latent task id, so ``gym.make_vec(id, num_envs=64)`` is the fast

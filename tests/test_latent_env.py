@@ -184,3 +184,12 @@ def test_float16_storage_halves_the_file_and_decodes_close(tmp_path):
     assert half.card["storage"] == "float16"
     z = np.zeros((1, 2))
     np.testing.assert_allclose(half.decode(z), decoder.decode(z), rtol=2e-2, atol=2e-2)
+
+
+def test_the_module_docstring_example_runs():
+    import doctest
+
+    import latent_envs.latent_env as module
+
+    failures, tried = doctest.testmod(module)
+    assert tried > 0 and failures == 0

@@ -109,3 +109,9 @@ def test_optimize_errors_are_clear(capsys):
 def test_paper_settings_cover_every_family():
     assert set(PAPER_SETTINGS) == set(latent_envs.FAMILY_NAMES)
     assert PAPER_SETTINGS["mountaincar"]["popsize"] == 4 and PAPER_SETTINGS["reacher"]["center_lr_final"] == 0.2
+
+
+def test_optimize_runs_on_reacher_with_its_bundled_decoder(tmp_path):
+    result = optimize("latent_envs/LatentReacherSpeed-v0", generations=2, out=tmp_path, final_episodes=3)
+    assert result.decoder == "reacher-medium-5d" and result.latent_code.shape == (5,)
+    assert result.env_steps == 2 * 10 * 50  # 2 generations x popsize 10 x 50 steps

@@ -51,7 +51,8 @@ PAPER_SETTINGS: dict[str, dict[str, Any]] = {
     "mountaincar": dict(popsize=4, std_init=0.6, center_lr=0.05, std_lr=0.1, generations=50),
     "reacher": dict(popsize=10, std_init=0.3, center_lr=0.1, std_lr=0.1, center_lr_final=0.2, generations=200),
 }
-PAPER_SETTINGS["hopper"] = PAPER_SETTINGS["halfcheetah"] = PAPER_SETTINGS["reacher"]
+PAPER_SETTINGS["hopper"] = dict(PAPER_SETTINGS["reacher"])
+PAPER_SETTINGS["halfcheetah"] = dict(PAPER_SETTINGS["reacher"])
 
 
 class PGPE:
