@@ -89,8 +89,8 @@ def optimize(
             take ``generations x popsize`` steps.
         seed: seed of the search and its episodes.
         out: output folder (default ``runs/optimize/<task>-<algo>-seed<seed>``).
-        final_episodes: episodes of the final evaluation.
-        curve_episodes: episodes of the per-generation evaluation of the current solution.
+        final_episodes: episodes of the final evaluation (their seeds start at :data:`EVAL_SEED`).
+        curve_episodes: episodes of the per-generation evaluation of the current solution (0: none).
         progress: a progress bar per generation (default: on a terminal).
     """
     if algo not in ALGOS:
@@ -100,8 +100,10 @@ def optimize(
     settings = dict(PAPER_SETTINGS[family])
     planned = settings.pop("generations")
     generations = planned if generations is None else generations
-    if not isinstance(generations, int) or generations < 1:
-        raise ValueError(f"generations must be a positive integer, got {generations!r}")
+    for label, value, low in (("generations", generations, 1), ("final_episodes", final_episodes, 1),
+                              ("curve_episodes", curve_episodes, 0)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
+            raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
     kwargs = {} if decoder is None else {"decoder": decoder}
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
     dec = envs.decoder
@@ -135,7 +137,7 @@ def optimize(
         solution = runner(algo, envs, settings, generations, seed, record)
     finally:
         bar.close()
-    final = score(solution, final_episodes, EVAL_SEED) if final_episodes else np.zeros(0)
+    final = score(solution, final_episodes, EVAL_SEED)
     code = envs.latent_code(solution)
     result = OptimizeResult(latent_id, algo, name, seed, code, np.asarray(solution, dtype=np.float32), final, used,
                             curve, out)

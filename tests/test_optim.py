@@ -104,6 +104,8 @@ def test_optimize_errors_are_clear(capsys):
     assert "unknown task" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown algorithm"):
         optimize(algo="adam")
+    with pytest.raises(ValueError, match="final_episodes"):
+        optimize(final_episodes=0)
 
 
 def test_paper_settings_cover_every_family():
