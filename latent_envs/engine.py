@@ -145,7 +145,7 @@ def evaluate(
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {getattr(policies, 'shape', None)}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
     policy_fam.check(policies)
-    per_policy = not isinstance(seed, (int, np.integer))
+    per_policy = np.ndim(seed) > 0
     base = np.asarray(seed) if per_policy else None
     if per_policy and (base.shape != (policies.shape[0],) or base.dtype.kind not in "iu" or (base < 0).any()):
         raise ValueError(f"seed must be a non-negative integer or {policies.shape[0]} of them (one per policy), got {seed!r}")

@@ -117,3 +117,13 @@ def test_optimize_runs_on_reacher_with_its_bundled_decoder(tmp_path):
     result = optimize("latent_envs/LatentReacherSpeed-v0", generations=2, out=tmp_path, final_episodes=3)
     assert result.decoder == "reacher-medium-5d" and result.latent_code.shape == (5,)
     assert result.env_steps == 2 * 10 * 50  # 2 generations x popsize 10 x 50 steps
+
+
+def test_the_same_pgpe_searches_raw_policy_weights():
+    family = latent_envs.policy_family("mountaincar", "medium")
+    es = PGPE(family.init(0, [0])[0], popsize=4, std_init=0.6, center_lr=0.05, seed=0)
+    for g in range(2):
+        weights = es.ask().astype(np.float32)
+        assert weights.shape == (4, family.num_params)
+        es.tell(latent_envs.evaluate("MountainCarStandard-v0", weights, seed=g * 4).returns["MountainCarStandard-v0"][:, 0])
+    assert es.generation == 2 and np.isfinite(es.center).all()
