@@ -44,6 +44,8 @@ class Decoder:
         mean, std: the parameter standardisation it undoes.
         codes_quantiles: ``(5, k)`` min, Q1, median, Q3, max of the training codes.
         card: metadata (see :data:`CARD`); needs ``family`` and ``size``.
+
+    A decoder is a frozen artefact: :meth:`decode` uses a float64 copy of ``network`` taken here.
     """
 
     def __init__(self, network: nn.Sequential, mean: torch.Tensor, std: torch.Tensor,
@@ -100,7 +102,7 @@ class Decoder:
         """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each).
 
         ``dtype=torch.float16`` halves the file (the network and the standardisation are
-        stored rounded; :meth:`load` computes in float32 either way).
+        stored rounded; a loaded decoder holds float32 weights either way).
         """
         if dtype not in _STORAGE:
             raise ValueError(f"storage dtype must be one of {', '.join(_STORAGE.values())}, got {dtype}")
@@ -187,7 +189,7 @@ def list_pretrained() -> list[str]:
     return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
 
 
-def load_decoder(decoder: "str | os.PathLike | Decoder") -> Decoder:
+def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     """A :class:`Decoder` from a bundled name (see :func:`list_pretrained`) or a path (a
     ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is."""
     if isinstance(decoder, Decoder):

@@ -21,11 +21,14 @@ SB3's convention), or the latent box itself. Actions outside the space are clipp
 ``Box(-1, 1, (1,), float32)``, always ``[0.0]``: the problem has no state.
 
 ## Rewards
-The mean return of the decoded policy over ``episodes`` episodes of the task.
+The mean return of the decoded policy over ``episodes`` episodes of the task (its weights are the
+decoder's, computed in float64 and rounded to float32: the same alone or in any batch).
 
 ## Starting State
 ``reset(seed=s)`` makes the next step's episodes start as the task env's ``reset(seed=s + j)``,
-``j < episodes``; later steps draw their seeds from the env's ``np_random`` (seeded by ``s``).
+``j < episodes``; later steps draw their first seed from the env's ``np_random`` (seeded by ``s``),
+below 2^31. (As in Gymnasium's vector envs, sub-env ``i`` of a vector env reset with ``s`` starts
+from ``s + i``, so with ``episodes > 1`` the first step's episodes of neighbouring sub-envs share seeds.)
 
 ## Episode End
 Every step terminates (``terminated=True``, ``truncated=False``).
@@ -82,8 +85,6 @@ class _LatentProblem:
                 f"decoder {self.decoder!r} makes policies for {family.observation_dim} observations -> "
                 f"{family.action_dim} actions; env {env_name} has observation shape {obs_shape} and action "
                 f"shape {act_shape}")
-        if task is not None and task.spec.family != family.env_family:
-            raise ValueError(f"decoder {self.decoder!r} is for {family.env_family}; env {env_name} is a {task.spec.family} task")
         self.task, self.episodes, self.normalize_action = task, int(episodes), bool(normalize_action)
         # The tasks one trajectory scores: those ending on the same condition as this one.
         self.tasks = [] if task is None else [
@@ -152,7 +153,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         problem = self._problem
         code, clipped = problem.codes(action, ())
-        seed = self._pending_seed if self._pending_seed is not None else int(self.np_random.integers(_SEED_RANGE))
+        seed = int(self._pending_seed if self._pending_seed is not None else self.np_random.integers(_SEED_RANGE - self.episodes))
         self._pending_seed = None
         net = self.decoder.family.to_module(self.decoder.decode(code))
         returns = {t.spec.id: np.zeros(self.episodes) for t in problem.tasks}
@@ -198,11 +199,11 @@ class LatentVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1,
-                 normalize_action: bool = True, max_episode_steps: int | None = None):
+                 normalize_action: bool = True):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(env, str):
-            raise ValueError(f"env must be a latent-envs task id, got {type(env).__name__}")
+            raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
         spec = find_task(env)
         task = Task.from_id(spec.id)
         single = gym.make(spec.env_id)  # for its spaces
@@ -227,8 +228,10 @@ class LatentVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        seeds = [None if seed is None else seed + i for i in range(self.num_envs)] if seed is None or isinstance(
-            seed, (int, np.integer)) else list(seed)
+        if seed is None or isinstance(seed, (int, np.integer)):  # Gymnasium's rule: sub-env i gets seed + i
+            seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
         if len(seeds) != self.num_envs:
             raise ValueError(f"reset needs {self.num_envs} seeds, got {len(seeds)}")
         for i, s in enumerate(seeds):
@@ -240,7 +243,7 @@ class LatentVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         problem = self._problem
         codes, clipped = problem.codes(actions, (self.num_envs,))
-        seeds = np.array([p if p is not None else int(rng.integers(_SEED_RANGE))
+        seeds = np.array([p if p is not None else rng.integers(_SEED_RANGE - self.episodes)
                           for p, rng in zip(self._pending, self._rngs)], dtype=np.int64)
         self._pending = [None] * self.num_envs
         result = evaluate([t.spec.id for t in problem.tasks], self.decoder.decode(codes), policy=self.decoder.family,

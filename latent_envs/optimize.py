@@ -37,7 +37,7 @@ from .optim import PAPER_SETTINGS, PGPE
 
 ALGOS = ("pgpe", "cma", "ppo", "sac")
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
-#: evaluation episodes start from seeds at and above this, disjoint from training episodes
+#: evaluation episodes start from seeds at and above this; the latent envs draw training seeds below it
 EVAL_SEED = 2**31
 
 
@@ -64,7 +64,10 @@ class OptimizeResult:
 def _latent_id(env_id: str) -> tuple[str, str]:
     """``(latent id, task id)`` of a latent id, or of a plain task id (taken as its twin)."""
     short = env_id.split(":")[-1].removeprefix("latent_envs/")
-    task = find_task(short.removeprefix("Latent"))
+    try:
+        task = find_task(short.removeprefix("Latent"))
+    except ValueError:
+        raise ValueError(f"unknown latent task {env_id!r}; see latent_envs.list_tasks(latent=True)") from None
     return task.latent_env_id, task.id
 
 
@@ -125,7 +128,8 @@ def optimize(
         nonlocal used
         used += steps
         g = len(curve)
-        current = float(score(solution, curve_episodes, EVAL_SEED + 1_000 * (g + 1)).mean()) if curve_episodes else float("nan")
+        first = EVAL_SEED + final_episodes + g * curve_episodes  # after the final evaluation's seeds
+        current = float(score(solution, curve_episodes, first).mean()) if curve_episodes else float("nan")
         curve.append({"generation": g + 1, "env_steps": used, "best": float(np.max(rewards)),
                       "mean": float(np.mean(rewards)), "solution_return": current})
         bar.update()
@@ -138,10 +142,10 @@ def optimize(
     finally:
         bar.close()
     final = score(solution, final_episodes, EVAL_SEED)
-    code = envs.latent_code(solution)
-    result = OptimizeResult(latent_id, algo, name, seed, code, np.asarray(solution, dtype=np.float32), final, used,
-                            curve, out)
-    _save(result, dec.decode(code), time.perf_counter() - start)
+    space = envs.single_action_space
+    action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
+    result = OptimizeResult(latent_id, algo, name, seed, envs.latent_code(action), action, final, used, curve, out)
+    _save(result, dec.decode(result.latent_code), time.perf_counter() - start)
     return result
 
 
@@ -185,7 +189,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     popsize = envs.num_envs
     env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action)
     if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
-        model = sb3.PPO("MlpPolicy", env, n_steps=2 * popsize, batch_size=2 * popsize, gamma=0.0, learning_rate=1e-3,
+        model = sb3.PPO("MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3,
                         seed=seed, verbose=0)
     else:
         model = sb3.SAC("MlpPolicy", env, learning_starts=2 * popsize, batch_size=32, gamma=0.0, learning_rate=1e-3,
@@ -206,7 +210,8 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
                 self.rewards, self.steps = [], 0
             return True
 
-    model.learn(total_timesteps=generations * popsize, callback=Recorder())
+    model.learn(total_timesteps=generations * popsize, callback=Recorder())  # whole rollouts of popsize steps
+    env.close()
     return model.predict(obs0, deterministic=True)[0][0]
 
 

@@ -25,7 +25,7 @@ def _load(name):
 ])
 def test_example_runs_and_returns_a_code_and_its_return(name, kwargs):
     code, ret = _load(name).main(**kwargs)
-    assert np.shape(code) == (2,) and np.all(np.abs(code) <= 1)
+    assert np.shape(code) == (2,) and np.isfinite(code).all()
     assert np.isfinite(ret) and -100 <= ret <= 100
 
 

@@ -193,3 +193,13 @@ def test_the_module_docstring_example_runs():
 
     failures, tried = doctest.testmod(module)
     assert tried > 0 and failures == 0
+
+
+def test_vector_env_clips_and_reports_per_env():
+    envs = LatentVectorEnv("latent_envs/MountainCarStandard-v0", "mountaincar-medium-2d", num_envs=2)
+    envs.reset(seed=0)
+    info = envs.step(np.array([[0.0, 0.0], [1.5, 0.0]], dtype=np.float32))[4]["final_info"]
+    assert info["clipped"].tolist() == [False, True]
+    np.testing.assert_allclose(info["latent_code"][1], envs.latent_code(np.array([1.0, 0.0])), rtol=0)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        envs.step(np.array([[0.0, np.inf], [0.0, 0.0]]))

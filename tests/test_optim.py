@@ -39,6 +39,21 @@ def test_sigma_learns_from_the_pairs_mean_fitness():
     assert es.std.min() > 0.5
 
 
+def test_natural_gradient_changes_the_search_and_best_solution_is_the_evaluated_one():
+    def trajectory(natural):
+        es = PGPE(np.zeros(2), popsize=4, std_init=0.5, center_lr=0.1, natural_gradient=natural, seed=2)
+        return _run(es, lambda x: -((x - 1.0) ** 2).sum(axis=1), 10)
+
+    plain, natural = trajectory(False), trajectory(True)
+    assert not np.allclose(plain.std, natural.std)
+    es = PGPE(np.zeros(2), popsize=4, std_init=0.5, center_lr=0.1, seed=0)
+    x = es.ask()
+    fitness = np.array([0.0, 1.0, 0.0, 5.0])  # the best is in the mirrored half
+    es.tell(fitness)
+    np.testing.assert_allclose(es.best_solution, x[3])
+    assert es.best_fitness == 5.0
+
+
 def test_pgpe_anneals_the_centre_learning_rate_and_is_seeded():
     es = PGPE(np.zeros(1), popsize=2, std_init=1.0, center_lr=0.1, center_lr_final=0.2, generations=11)
     lrs = []
@@ -92,16 +107,18 @@ def test_optimize_is_deterministic_for_a_seed(tmp_path):
 @pytest.mark.parametrize("algo", ["cma", "ppo", "sac"])
 def test_optimize_cli_runs_every_algorithm(tmp_path, algo, capsys):
     out = tmp_path / algo
-    assert main(["optimize", "--algo", algo, "--generations", "2", "--final-episodes", "2", "--quiet",
+    assert main(["optimize", "--algo", algo, "--generations", "3", "--final-episodes", "2", "--quiet",
                  "--out", str(out)]) == 0
     assert "env steps used" in capsys.readouterr().out
     rows = list(csv.DictReader(open(out / "curve.csv")))
-    assert len(rows) == 2 and all(float(r["env_steps"]) > 0 for r in rows)
+    assert len(rows) == 3 and all(float(r["env_steps"]) > 0 for r in rows)  # exactly the generations asked
+    summary = json.loads((out / "summary.json").read_text())
+    assert all(-1 <= a <= 1 for a in summary["action"])
 
 
 def test_optimize_errors_are_clear(capsys):
     assert main(["optimize", "latent_envs/LatentNoSuchTask-v0", "--quiet"]) == 2
-    assert "unknown task" in capsys.readouterr().err
+    assert "unknown latent task" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown algorithm"):
         optimize(algo="adam")
     with pytest.raises(ValueError, match="final_episodes"):

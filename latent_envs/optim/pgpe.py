@@ -22,7 +22,9 @@ Fitnesses are normalised over the population (:math:`f \leftarrow (f - \bar f) /
 (the centre gradient uses the pair's *difference*, the spread gradient the pair's *mean*: with the
 difference there, the spread gradient would have zero mean and :math:`\sigma` would never learn).
 With ``natural_gradient`` both are preconditioned by the inverse Fisher information of the
-Gaussian, :math:`g_\mu \leftarrow \sigma^2 g_\mu`, :math:`g_{\log\sigma} \leftarrow g_{\log\sigma} / 2`.
+Gaussian, :math:`g_\mu \leftarrow \sigma^2 g_\mu`, :math:`g_{\log\sigma} \leftarrow g_{\log\sigma} / 2`
+(Adam rescales each coordinate of the centre's step, so there the preconditioning matters only
+as :math:`\sigma` changes over time; the spread's step is halved).
 
 Updates: the centre takes an Adam ascent step (:math:`\beta_1 = 0.2` by default, the paper's
 "momentum 0.2") with a learning rate annealed linearly from ``center_lr`` to
