@@ -72,6 +72,7 @@ def sb3_baseline(algo: str, budget: int, seed: int) -> dict:
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.env_util import make_vec_env
 
+    torch.set_num_threads(1)  # tensors this small gain nothing from more; two runs can share 2 cores
     arch = dict(net_arch=[32, 32], activation_fn=torch.nn.ELU)
     env_id = f"latent_envs/{MC}"
     if algo == "ppo":
@@ -132,6 +133,7 @@ def table() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", nargs="+", choices=list(runs()), help="experiments to run (default: all)")
+    parser.add_argument("--seeds", nargs="+", type=int, help="only these seeds (e.g. to share the cores between runs)")
     parser.add_argument("--table", action="store_true", help="only print the finished runs")
     args = parser.parse_args()
     if not args.table:
@@ -139,6 +141,8 @@ def main() -> None:
             if args.only and name not in args.only:
                 continue
             for seed in seeds:
+                if args.seeds and seed not in args.seeds:
+                    continue
                 path = OUT / name / f"seed{seed}.json"
                 if path.exists():
                     continue
