@@ -3,7 +3,6 @@ import pytest
 import latent_envs
 
 
-
 @pytest.fixture(scope="session")
 def medium_policies():
     """A few random Medium policies per family, by family name."""

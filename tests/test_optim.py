@@ -89,7 +89,7 @@ def test_latent_pgpe_improves_mountain_car_over_its_initial_centre(tmp_path):
                                  seed=EVAL_SEED).returns["MountainCarStandard-v0"].mean()
     assert result.final_return > start + 20
     assert result.env_steps == result.curve[-1]["env_steps"] > 0
-    rows = list(csv.DictReader(open(tmp_path / "run" / "curve.csv")))
+    rows = list(csv.DictReader((tmp_path / "run" / "curve.csv").read_text().splitlines()))
     assert len(rows) == 12 and float(rows[-1]["env_steps"]) == result.env_steps
     saved = np.load(tmp_path / "run" / "solution.npz")
     np.testing.assert_array_equal(saved["params"], decoder.decode(saved["latent_code"]))
@@ -110,7 +110,7 @@ def test_optimize_cli_runs_every_algorithm(tmp_path, algo, capsys):
     assert main(["optimize", "--algo", algo, "--generations", "3", "--final-episodes", "2", "--quiet",
                  "--out", str(out)]) == 0
     assert "env steps used" in capsys.readouterr().out
-    rows = list(csv.DictReader(open(out / "curve.csv")))
+    rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
     assert len(rows) == 3 and all(float(r["env_steps"]) > 0 for r in rows)  # exactly the generations asked
     summary = json.loads((out / "summary.json").read_text())
     assert all(-1 <= a <= 1 for a in summary["action"])
