@@ -44,6 +44,15 @@ class TrainConfig:
     plateau_factor: float = 0.5
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        checks = {"latent_dim": self.latent_dim >= 1, "epochs": self.epochs >= 0, "lr": self.lr > 0,
+                  "batch_size": self.batch_size >= 1, "holdout": 0 < self.holdout < 1,
+                  "probe_subset": self.probe_subset >= 1, "plateau_patience": self.plateau_patience >= 0,
+                  "plateau_factor": 0 < self.plateau_factor < 1, "seed": self.seed >= 0}
+        bad = [f"{name}={getattr(self, name)!r}" for name, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid training settings: {', '.join(bad)}")
+
 
 class BehaviourAutoencoder(nn.Module):
     """``encode: theta -> z`` and ``decode: z -> theta`` for ``P``-parameter policies."""

@@ -35,7 +35,7 @@ def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
     from .pretrain import pretrain
 
-    config = TrainConfig(epochs=args.epochs)
+    config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     decoder = pretrain(args.env, args.policy, args.n, args.latent_dim, args.seed, args.out,
                        keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
@@ -94,6 +94,9 @@ def _tasks(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .autoencoder import TrainConfig
+    from .optimize import ALGOS, QUICK_TRIAL
+
     parser = argparse.ArgumentParser(
         prog="latent-envs",
         description="Behavioural Gymnasium tasks and a batched policy-evaluation engine.",
@@ -129,7 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training")
     pre.add_argument("--keep", type=float, default=0.9, help="fraction of the most novel policies kept")
     pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
-    pre.add_argument("--epochs", type=int, default=50, help="training epochs")
+    pre.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="training epochs (default 50, the paper's)")
+    pre.add_argument("--lr", type=float, default=TrainConfig.lr,
+                     help="Adam learning rate (default 1e-4, the paper's; the bundled MuJoCo decoders use 1e-3)")
     pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)
@@ -149,8 +154,6 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(run=_evaluate)
-
-    from .optimize import ALGOS, QUICK_TRIAL
 
     opt = sub.add_parser(
         "optimize",

@@ -16,6 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ._io import atomic_write
 from .catalogue import load_family
 from .dataset import PolicyDataset
 from .decoder import DEFAULT_BOX, Decoder
@@ -69,11 +70,30 @@ def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
     return float("nan") if span <= 0 else (ub_latent - lb_dataset) / span
 
 
-def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None) -> dict[str, np.ndarray]:
-    """One-episode return of every kept policy of ``dataset``, per task of its family."""
+def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None,
+                    cache: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
+    """One-episode return of every kept policy of ``dataset``, per task of its family.
+
+    ``cache``: an ``.npz`` file that holds them — read when it exists (and checked to fit the
+    dataset), else computed and written there atomically.
+    """
     tasks = list(load_family(dataset.family).tasks)
+    path = Path(cache) if cache is not None else None
+    if path is not None and path.exists():
+        with np.load(path) as f:
+            found = {k: f[k] for k in f.files}
+        if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
+            raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
+        return found
     data = evaluate(tasks, dataset.params(), policy=dataset.policy_family, seed=seed, progress=progress)
-    return {t: data.returns[t][:, 0] for t in tasks}
+    result = {t: data.returns[t][:, 0] for t in tasks}
+    if path is not None:
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
+                np.savez(f, **result)
+
+        atomic_write(path, write)
+    return result
 
 
 def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT_BOX, seed: int = 0,

@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from latent_envs import Decoder, PolicyDataset, pretrain  # noqa: E402
 from latent_envs._io import atomic_write  # noqa: E402
+from latent_envs.autoencoder import TrainConfig  # noqa: E402
 from latent_envs.latent_space import dataset_returns, evaluate_latent  # noqa: E402
 
 RUNS = ROOT / "runs" / "pretrained"
@@ -44,6 +45,7 @@ class Spec:
     n: int = 10_000
     seed: int = 0
     float16: bool = False
+    lr: float = TrainConfig.lr
 
     @property
     def name(self) -> str:
@@ -51,36 +53,30 @@ class Spec:
 
     @property
     def command(self) -> str:
+        lr = "" if self.lr == TrainConfig.lr else f" --lr {self.lr:g}"
         return (f"latent-envs pretrain --env {self.family} --policy {self.size} --n {self.n} "
-                f"--latent-dim {self.latent_dim} --seed {self.seed} --out runs/pretrained/{self.name}")
+                f"--latent-dim {self.latent_dim} --seed {self.seed}{lr} --out runs/pretrained/{self.name}")
 
 
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
 # then the rest; the Large one (about an hour on 2 cores) last. Reacher uses 10k policies, not the
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
+# Hopper and HalfCheetah train at lr 1e-3, not the paper's 1e-4: at 1e-4 their decoders collapse
+# towards policies that act alike in every state (HalfCheetah recovers nothing at all); see
+# benchmarks/learning_rate.py and docs/results.md.
 SPECS = (
     [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
     + [Spec("mountaincar", "small", 3)]
-    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8), Spec("hopper", "medium", 8)]
+    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8, lr=1e-3), Spec("hopper", "medium", 8, lr=1e-3)]
     + [Spec("reacher", "medium", k) for k in (2, 3, 8)]
-    + [Spec("halfcheetah", "medium", k) for k in (5, 16)]
-    + [Spec("hopper", "medium", k) for k in (5, 16)]
+    + [Spec("halfcheetah", "medium", k, lr=1e-3) for k in (5, 16)]
+    + [Spec("hopper", "medium", k, lr=1e-3) for k in (5, 16)]
     + [Spec("mountaincar", "large", 2, float16=True)]
 )
 
 
 def _dataset_scores(spec: Spec, dataset: PolicyDataset) -> dict[str, np.ndarray]:
-    cache = RUNS / f"returns-{spec.family}-{spec.size}-n{spec.n}-seed{spec.seed}.npz"
-    if cache.exists():
-        with np.load(cache) as f:
-            return {k: f[k] for k in f.files}
-    scores = dataset_returns(dataset, seed=0)
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
-            np.savez(f, **scores)
-
-    atomic_write(cache, write)
-    return scores
+    return dataset_returns(dataset, seed=0, cache=RUNS / f"returns-{spec.family}-{spec.size}-n{spec.n}-seed{spec.seed}.npz")
 
 
 def _markdown(spec: Spec, card: dict) -> str:
@@ -128,7 +124,7 @@ def build(spec: Spec, force: bool = False) -> None:
     if sibling is not None and not (run / "dataset.npz").exists():
         shutil.copy(sibling, run / "dataset.npz")
     start = time.perf_counter()
-    pretrain(spec.family, spec.size, spec.n, spec.latent_dim, spec.seed, run)
+    pretrain(spec.family, spec.size, spec.n, spec.latent_dim, spec.seed, run, config=TrainConfig(lr=spec.lr))
     print(f"{spec.name}: trained ({time.perf_counter() - start:.0f} s this run)", flush=True)
     Decoder.load(run).save(target, dtype=torch.float16 if spec.float16 else torch.float32)
     shipped = Decoder.load(target)
@@ -160,6 +156,9 @@ def table() -> str:
             lines.append(f"| `{spec.name}` | | {spec.latent_dim} | {spec.n:,} | | not built yet |")
             continue
         card = json.loads(card_path.read_text())
+        if "recovery" not in card:
+            lines.append(f"| `{spec.name}` | {card['num_params']:,} | {spec.latent_dim} | {spec.n:,} | | being measured |")
+            continue
         size = (OUT / spec.name / "decoder.safetensors").stat().st_size
         rec = ", ".join(f"{t.removeprefix(_title(spec.family)).removesuffix('-v0').lower()} {r:.2f}"
                         for t, r in card["recovery"]["tasks"].items())

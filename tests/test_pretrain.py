@@ -20,7 +20,7 @@ from latent_envs.autoencoder import BehaviourAutoencoder, TrainConfig, train_aut
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
 from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
-from latent_envs.latent_space import LatentEvaluation, evaluate_latent, latent_grid, plot_landscapes, recovery
+from latent_envs.latent_space import LatentEvaluation, dataset_returns, evaluate_latent, latent_grid, plot_landscapes, recovery
 from latent_envs.novelty import knn, novelty
 from latent_envs.pretrain import pretrain
 from latent_envs.probes import action_signatures, probe_states
@@ -488,6 +488,21 @@ def test_recovery_formula():
     assert "A" in table and "0.500" in table and "nan" in table
 
 
+def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkeypatch):
+    dataset = PolicyDataset("mountaincar", "small", 0, 12, 0.5, 15, np.arange(0, 12, 2, dtype=np.int64),
+                            np.zeros(12, np.float32))
+    cache = tmp_path / "returns.npz"
+    first = dataset_returns(dataset, cache=cache)
+    assert cache.exists() and sorted(first) == sorted(mountaincar_task_ids())
+    monkeypatch.setattr("latent_envs.latent_space.evaluate", lambda *a, **k: pytest.fail("cache not used"))
+    again = dataset_returns(dataset, cache=cache)
+    for t in first:
+        np.testing.assert_array_equal(again[t], first[t])
+    other = replace(dataset, indices=np.arange(0, 12, 3, dtype=np.int64))
+    with pytest.raises(ValueError, match="does not hold 4 returns"):
+        dataset_returns(other, cache=cache)
+
+
 def test_evaluate_latent_and_plots(tmp_path):
     dec = random_decoder(1, seed=3)
     dataset = PolicyDataset("mountaincar", "small", 0, 40, 0.5, 15, np.arange(0, 40, 2, dtype=np.int64),
@@ -532,10 +547,11 @@ def test_plot_landscapes_in_more_dimensions(k, tmp_path):
 def test_cli_pretrain_then_evaluate(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "200", "--latent-dim", "1",
-                 "--epochs", "1", "--out", str(out), "--quiet"]) == 0
+                 "--epochs", "1", "--lr", "2e-4", "--out", str(out), "--quiet"]) == 0
     assert "saved to" in capsys.readouterr().out
     decoder = Decoder.load(out)
     assert decoder.latent_dim == 1 and decoder.card["epoch"] == 1 and decoder.family.num_params == 17
+    assert decoder.card["training"]["lr"] == 2e-4
     assert PolicyDataset.load(out / "dataset.npz").n == 200
     assert main(["evaluate", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
@@ -544,6 +560,12 @@ def test_cli_pretrain_then_evaluate(tmp_path, capsys):
     assert "recovery" in printed and "100 decoded policies" in printed
     plots = sorted((out / "plots").glob("*.png"))
     assert len(plots) == 4 and all(p.read_bytes().startswith(PNG_MAGIC) for p in plots)
+
+
+@pytest.mark.parametrize("field, value", [("lr", 0.0), ("epochs", -1), ("holdout", 1.0), ("latent_dim", 0)])
+def test_invalid_training_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=f"invalid training settings: {field}="):
+        TrainConfig(**{field: value})
 
 
 def test_cli_evaluate_of_a_missing_folder_is_an_error(tmp_path, capsys):
