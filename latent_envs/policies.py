@@ -168,7 +168,8 @@ class PolicyModule(torch.nn.Module):
 
 
 def _elu(x: torch.Tensor) -> torch.Tensor:
-    return torch.exp(x.clamp(max=0)).sub_(1).add_(x.clamp(min=0))
+    # in place after the first op: large tensors are bound by allocation and memory traffic
+    return x.clamp(max=0).exp_().sub_(1).add_(x.clamp(min=0))
 
 
 class _ELU(torch.autograd.Function):
@@ -183,7 +184,7 @@ class _ELU(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         (y,) = ctx.saved_tensors
-        return grad * (y.clamp(max=0) + 1)
+        return y.clamp(max=0).add_(1).mul_(grad)
 
 
 def elu(x: torch.Tensor) -> torch.Tensor:

@@ -87,6 +87,16 @@ def test_elu_is_within_6e8_of_torch():
     assert (elu(x) - torch.nn.functional.elu(x)).abs().max() <= 6e-8
 
 
+def test_elu_gradient_is_torchs_and_values_do_not_depend_on_autograd():
+    x = torch.linspace(-6, 6, 1001, dtype=torch.float64)
+    mine, ref = x.clone().requires_grad_(), x.clone().requires_grad_()
+    weights = torch.cos(x)
+    (elu(mine) * weights).sum().backward()
+    (torch.nn.functional.elu(ref) * weights).sum().backward()
+    torch.testing.assert_close(mine.grad, ref.grad, rtol=1e-12, atol=1e-12)
+    assert torch.equal(elu(mine).detach(), elu(x))
+
+
 def test_check_rejects_bad_parameters():
     fam = latent_envs.policy_family("mountaincar", "small")
     good = fam.init(0, range(3))
