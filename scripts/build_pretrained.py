@@ -59,7 +59,7 @@ class Spec:
 
 
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
-# then the rest; the Large one (about an hour on 2 cores) last. Reacher uses 10k policies, not the
+# then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores) last. Reacher uses 10k policies, not the
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
 # Hopper and HalfCheetah train at lr 1e-3, not the paper's 1e-4: at 1e-4 their decoders collapse
 # towards policies that act alike in every state (HalfCheetah recovers nothing at all); see
