@@ -33,7 +33,7 @@ from latent_envs.latent_space import dataset_returns, evaluate_latent, latent_gr
 from latent_envs.pretrain import pretrain
 from latent_envs.probes import probe_states
 
-OUT = Path("runs/learning_rate")
+OUT = Path(__file__).resolve().parents[1] / "runs" / "learning_rate"
 
 
 def action_spread(decoder_or_dataset: Decoder | PolicyDataset, family: str, count: int = 256) -> float:
@@ -60,7 +60,8 @@ def run_one(family: str, k: int, lr: float) -> dict:
     if not shared.exists():
         shutil.copy(out / "dataset.npz", shared)
     dataset = PolicyDataset.load(out / "dataset.npz")
-    result = evaluate_latent(decoder, dataset, seed=0, dataset_scores=dataset_returns(dataset, seed=0, cache=OUT / f"returns-{family}.npz"), progress=True)
+    scores = dataset_returns(dataset, seed=0, cache=OUT / f"returns-{family}.npz")
+    result = evaluate_latent(decoder, dataset, seed=0, dataset_scores=scores, progress=True)
     return {"family": family, "k": k, "lr": lr, "losses": decoder.card["losses"], "train_s": train_s,
             "recovery": result.recovery(), "bounds": result.bounds(),
             "action_spread": {"decoded": action_spread(decoder, family), "dataset": action_spread(dataset, family)}}
