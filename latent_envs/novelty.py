@@ -20,7 +20,9 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-_BLOCK_BYTES = 128 * 2**20
+# working-set bytes of one block: small enough that a bound block stays in cache while topk reads it
+# (100,000 Medium Mountain Car signatures, rank 32: 128 MB blocks 134 s, 16 MB blocks 80 s; rank 64: 64 s)
+_BLOCK_BYTES = 16 * 2**20
 
 
 def _augment(e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -105,12 +107,12 @@ def _resolve(x64: torch.Tensor, sq: torch.Tensor, emb: torch.Tensor, redo: torch
         index[r] = union[order]
 
 
-def knn(signatures: np.ndarray, k: int, *, rank: int = 32, extra: int | None = None, seed: int = 0,
+def knn(signatures: np.ndarray, k: int, *, rank: int = 64, extra: int | None = None, seed: int = 0,
         progress: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Exact ``k`` nearest neighbours (self excluded) of each row of ``signatures`` (n, D).
 
     ``rank`` principal directions bound the search and ``k + extra`` candidates per point are
-    measured exactly (defaults: 32 and ``k``); neither changes the result, only the time.
+    measured exactly (defaults: 64 and ``k``); neither changes the result, only the time.
     Returns ``(distances (n, k) float64, indices (n, k) int64)``, each row ascending.
     """
     x = torch.from_numpy(np.ascontiguousarray(signatures, dtype=np.float32))

@@ -16,7 +16,14 @@ import torch
 from torch import nn
 
 from latent_envs import evaluate, policy_family
-from latent_envs.autoencoder import BehaviourAutoencoder, TrainConfig, train_autoencoder
+from latent_envs.autoencoder import (
+    BehaviourAutoencoder,
+    TrainConfig,
+    behaviour_loss,
+    behaviour_loss_backward,
+    loss_chunk,
+    train_autoencoder,
+)
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
 from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
@@ -259,6 +266,23 @@ def test_generate_dataset_rejects_bad_keep(keep):
 
 
 # -- 4. autoencoder -------------------------------------------------------------------------------
+def test_chunked_behaviour_loss_equals_the_whole_batch_loss_and_gradient():
+    fam = policy_family("mountaincar", "medium")
+    states = torch.from_numpy(np.array(probe_states("mountaincar")[:1000]))
+    assert loss_chunk(fam, len(states)) < 40  # 40 policies: more than one chunk
+    target = fam.actions(torch.from_numpy(fam.init(1, range(40))), states)
+    model = BehaviourAutoencoder(fam.num_params, 2, torch.zeros(fam.num_params), torch.ones(fam.num_params))
+    theta = torch.from_numpy(fam.init(0, range(40)))
+    whole = behaviour_loss(fam, model(theta), target, states)
+    whole.backward()
+    expected = [p.grad.clone() for p in model.parameters()]
+    model.zero_grad()
+    value = behaviour_loss_backward(fam, model(theta), target, states)
+    assert value == pytest.approx(whole.item(), rel=1e-6)
+    for p, g in zip(model.parameters(), expected):
+        torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-7)
+
+
 def test_autoencoder_architecture():
     p, k = 1185, 3
     model = BehaviourAutoencoder(p, k, torch.randn(p), torch.rand(p) + 0.5)
