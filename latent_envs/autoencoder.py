@@ -147,7 +147,7 @@ def train_autoencoder(
     targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy())).reshape(n, len(states), -1)
     train = params[train_rows]
     model = BehaviourAutoencoder(family.num_params, config.latent_dim, train.mean(0), train.std(0).clamp_min(1e-6))
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel per step (CPU: torch >= 2.4)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, mode="min", factor=config.plateau_factor, patience=config.plateau_patience)
     m_sub = min(config.probe_subset, len(states))
