@@ -96,7 +96,7 @@ def behaviour_loss_backward(family: MLPPolicyFamily, decoded: torch.Tensor, targ
     The loss is a mean of independent per-policy terms, so it is run a :func:`loss_chunk` of
     policies at a time, each chunk's share backpropagated into a detached copy of ``decoded``
     before the next: the activations of a chunk stay in cache (a 64 x 1000 batch of Mountain
-    Car Medium policies trains about 1.3x faster than in one piece).
+    Car Medium policies trains about 1.2x faster than in one piece).
     """
     leaf = decoded.detach().requires_grad_()
     chunk, total = loss_chunk(family, len(states)), 0.0

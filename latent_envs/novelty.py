@@ -21,7 +21,7 @@ import torch
 from tqdm.auto import tqdm
 
 # working-set bytes of one block: small enough that a bound block stays in cache while topk reads it
-# (100,000 Medium Mountain Car signatures, rank 32: 128 MB blocks 134 s, 16 MB blocks 80 s; rank 64: 64 s)
+# (this and rank 64 took the 100k filter of benchmarks/pretrain_speed.py from 132 s to 55 s)
 _BLOCK_BYTES = 16 * 2**20
 
 
