@@ -81,12 +81,14 @@ def behaviour_loss(family: MLPPolicyFamily, decoded: torch.Tensor, target: torch
 
 #: activation bytes of one chunk of policies: about a core's L2 cache
 _CHUNK_BYTES = 2 * 2**20
+#: but at least this many policies (Mountain Car Large: chunks of 1 policy step 1.6x slower than of 4)
+_MIN_CHUNK = 4
 
 
 def loss_chunk(family: MLPPolicyFamily, num_states: int) -> int:
     """Policies per chunk of the behaviour loss, so that one layer's activations stay in cache
-    (Mountain Car Medium, 1000 states: 16; Large: 1)."""
-    return max(1, _CHUNK_BYTES // (4 * num_states * max(family.hidden)))
+    (1000 states: Mountain Car Medium 16, Reacher Medium 8, Large 4)."""
+    return max(_MIN_CHUNK, _CHUNK_BYTES // (4 * num_states * max(family.hidden)))
 
 
 def behaviour_loss_backward(family: MLPPolicyFamily, decoded: torch.Tensor, target: torch.Tensor,
