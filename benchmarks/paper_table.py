@@ -1,6 +1,6 @@
 """Mountain Car, Medium policies, 10k dataset, k = 1, 2, 3, seeds 0-2: recovery vs the paper.
 
-Run:  python benchmarks/paper_table.py [--out runs/paper] [--epochs 50]
+Run:  python benchmarks/paper_table.py [--out runs/paper] [--epochs 50] [--keep 0.9]
 
 Each configuration is trained with ``latent_envs.pretrain`` (resumable: rerun to continue) and
 evaluated with every latent-box reading, on its last-epoch decoder and on its best hold-out
@@ -34,13 +34,13 @@ PAPER = {  # Table 1 / Table 3, Medium policies, 10k dataset: 1D, 2D, 3D
 }
 
 
-def run_one(out: Path, k: int, seed: int, epochs: int) -> dict:
+def run_one(out: Path, k: int, seed: int, epochs: int, keep: float) -> dict:
     start = time.perf_counter()
-    decoder = pretrain("mountaincar", "medium", 10_000, latent_dim=k, seed=seed, out=out,
+    decoder = pretrain("mountaincar", "medium", 10_000, latent_dim=k, seed=seed, out=out, keep=keep,
                        config=TrainConfig(epochs=epochs), progress=False)
     wall = time.perf_counter() - start
     dataset = PolicyDataset.load(out / "dataset.npz")
-    entry = {"k": k, "seed": seed, "timings_s": dict(decoder.card["timings_s"]), "pipeline_wall_s": wall,
+    entry = {"k": k, "seed": seed, "keep": keep, "timings_s": dict(decoder.card["timings_s"]), "pipeline_wall_s": wall,
              "history": decoder.card["history"], "evaluations": {}}
     for name, dec in (("last", decoder), ("best", Decoder.load(out / "best"))):
         for box in BOXES if name == "last" else ("minmax",):
@@ -74,6 +74,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--keep", type=float, default=0.9,
+                        help="novelty fraction kept (0.9: drop the least novel 10%%; 0.1: keep the top 10%%)")
     args = parser.parse_args()
     root = Path(args.out)
     store = root / "results.json"
@@ -82,7 +84,7 @@ def main() -> None:
         for seed in args.seeds:
             if any(r["k"] == k and r["seed"] == seed for r in results):
                 continue
-            entry = run_one(root / f"mc-medium-10k-{k}d-s{seed}", k, seed, args.epochs)
+            entry = run_one(root / f"mc-medium-10k-{k}d-s{seed}", k, seed, args.epochs, args.keep)
             results.append(entry)
             atomic_write(store, lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
             t = entry["timings_s"]
