@@ -80,6 +80,9 @@ def main() -> None:
     root = Path(args.out)
     store = root / "results.json"
     results = json.loads(store.read_text()) if store.exists() else []
+    other = {r.get("keep", 0.9) for r in results} - {args.keep}  # entries before --keep kept 0.9
+    if other:
+        parser.error(f"{store} holds runs with keep={sorted(other)}, not {args.keep}: use another --out")
     for k in args.dims:
         for seed in args.seeds:
             if any(r["k"] == k and r["seed"] == seed for r in results):
