@@ -81,13 +81,13 @@ def behaviour_loss(family: MLPPolicyFamily, decoded: torch.Tensor, target: torch
 
 #: activation bytes of one chunk of policies: about a core's L2 cache
 _CHUNK_BYTES = 2 * 2**20
-#: but at least this many policies (Mountain Car Large: chunks of 1 policy step 1.6x slower than of 4)
-_MIN_CHUNK = 4
+#: but at least this many policies (Mountain Car Large: chunks of 4 step 1.1x slower than of 8)
+_MIN_CHUNK = 8
 
 
 def loss_chunk(family: MLPPolicyFamily, num_states: int) -> int:
     """Policies per chunk of the behaviour loss, so that one layer's activations stay in cache
-    (1000 states: Mountain Car Medium 16, Reacher Medium 8, Large 4)."""
+    (1000 states: Mountain Car Medium 16, Reacher Medium 8, Large 8)."""
     return max(_MIN_CHUNK, _CHUNK_BYTES // (4 * num_states * max(family.hidden)))
 
 

@@ -106,26 +106,18 @@ class MLPPolicyFamily:
             offset += o
         return out
 
+    def standardize(self, obs: torch.Tensor) -> torch.Tensor:
+        """The network's input: ``(s - mu) / sigma`` in float32."""
+        return (obs.to(torch.float32) - self.obs_mean) / self.obs_std
+
     def forward(self, layers: Layers, obs: torch.Tensor) -> torch.Tensor:
-        """Actions of the policies given as :meth:`layers`; see :meth:`actions` for shapes.
+        """Actions of the policies given as :meth:`layers`, without autograd (the engine's
+        forward); see :meth:`actions` for shapes and gradients.
 
         Every operation acts on each policy alone, so a policy's actions are bit-identical
         whatever batch it is evaluated in (tested for Small and Medium policies).
         """
-        x = (obs.to(torch.float32) - self.obs_mean) / self.obs_std
-        (w, b), *rest = layers
-        if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] <= 4:
-            # One low-dimensional state per policy (a Mountain Car rollout): S broadcast
-            # multiply-adds beat a bmm of tiny matrices.
-            h = b.unsqueeze(1)
-            for s in range(x.shape[2]):
-                h = torch.addcmul(h, x[:, :, s : s + 1], w[:, s : s + 1])
-            x = h
-        else:
-            x = torch.baddbmm(b.unsqueeze(1), x.expand(w.shape[0], *x.shape[-2:]), w)
-        for w, b in rest:
-            x = torch.baddbmm(b.unsqueeze(1), elu(x), w)
-        return torch.tanh(x)
+        return _propagate(layers, self.standardize(obs))
 
     def actions(self, params: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """Batched forward, differentiable in ``params``.
@@ -139,7 +131,10 @@ class MLPPolicyFamily:
         """
         if obs.shape[-1] != self.observation_dim or obs.ndim not in (2, 3):
             raise ValueError(f"obs must be (M, {self.observation_dim}) or (N, M, {self.observation_dim}), got {tuple(obs.shape)}")
-        return self.forward(self.layers(params), obs)
+        x = self.standardize(obs)
+        if torch.is_grad_enabled() and (params.requires_grad or x.requires_grad):
+            return _MLPActions.apply(self, params, x)
+        return _propagate(self.layers(params), x)
 
     def to_module(self, params: np.ndarray | torch.Tensor) -> "PolicyModule":
         """One policy ``(P,)`` as a ``torch.nn.Module`` that runs this family's forward."""
@@ -167,31 +162,67 @@ class PolicyModule(torch.nn.Module):
         return out[0] if single else out
 
 
-def _elu(x: torch.Tensor) -> torch.Tensor:
-    # in place after the first op: large tensors are bound by allocation and memory traffic
-    return x.clamp(max=0).exp_().sub_(1).add_(x.clamp(min=0))
+def _propagate(layers: Layers, x: torch.Tensor, saved: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """``tanh`` of the last layer of the MLP ``layers`` at standardised states ``x``; with
+    ``saved``, append each hidden layer's ELU derivative and output (for the backward)."""
+    (w, b), *rest = layers
+    if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] <= 4:
+        # One low-dimensional state per policy (a Mountain Car rollout): S broadcast
+        # multiply-adds beat a bmm of tiny matrices.
+        z = b.unsqueeze(1)
+        for s in range(x.shape[2]):
+            z = torch.addcmul(z, x[:, :, s : s + 1], w[:, s : s + 1])
+    else:
+        z = torch.baddbmm(b.unsqueeze(1), x.expand(w.shape[0], *x.shape[-2:]), w)
+    for w, b in rest:
+        h, slope = _elu_(z, slope=saved is not None)
+        if saved is not None:
+            saved += (slope, h)
+        z = torch.baddbmm(b.unsqueeze(1), h, w)
+    return z.tanh_()
 
 
-class _ELU(torch.autograd.Function):
-    """:func:`elu` with its derivative from the output: 1 where x > 0, exp(x) = y + 1 elsewhere."""
+def _elu_(z: torch.Tensor, slope: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """ELU in place, ``z <- max(z, exp(min(z, 0)) - 1)``; with ``slope``, also return its
+    derivative ``exp(min(z, 0))``. Four vectorized passes (``F.elu``'s ``expm1`` is not
+    vectorized on CPU), within 6e-8 of ``F.elu``."""
+    e = z.clamp(max=0).exp_()
+    torch.maximum(z, e - 1 if slope else e.sub_(1), out=z)
+    return z, (e if slope else None)
+
+
+class _MLPActions(torch.autograd.Function):
+    """:meth:`MLPPolicyFamily.actions` with a hand-written backward: a Mountain Car Medium
+    autoencoder step is about 1.2x faster than through autograd's graph of the same
+    operations. For ``z_l = h_{l-1} W_l + b_l``, ``h_l = elu(z_l)``, ``a = tanh(z_L)``, ``h_0 = x``
+    and ``d`` the gradient of the loss::
+
+        dz_L = da (1 - a^2);   dW_l = h_{l-1}^T dz_l;   db_l = sum over states of dz_l;
+        dz_{l-1} = (dz_l W_l^T) elu'(z_{l-1});   dx = dz_1 W_1^T
+    """
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        y = _elu(x)
-        ctx.save_for_backward(y)
-        return y
+    def forward(ctx, family: MLPPolicyFamily, params: torch.Tensor, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        saved: list[torch.Tensor] = []
+        actions = _propagate(family.layers(params), x, saved)
+        ctx.family = family
+        ctx.save_for_backward(params, x, actions, *saved)
+        return actions
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        (y,) = ctx.saved_tensors
-        return y.clamp(max=0).add_(1).mul_(grad)
-
-
-def elu(x: torch.Tensor) -> torch.Tensor:
-    """ELU as ``exp(min(x, 0)) - 1 + max(x, 0)``: within 6e-8 of ``F.elu`` and faster on CPU,
-    where ``exp`` is vectorized and ``F.elu``'s ``expm1`` is not. The same values with and
-    without autograd, so a policy acts identically in the engine and in a training graph."""
-    return _ELU.apply(x) if torch.is_grad_enabled() and x.requires_grad else _elu(x)
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_actions: torch.Tensor):  # type: ignore[override]
+        params, x, actions, *saved = ctx.saved_tensors
+        layers, grad = ctx.family.layers(params), torch.empty_like(params)
+        inputs, slopes = [x, *saved[1::2]], saved[0::2]
+        dz = torch.addcmul(grad_actions, grad_actions, actions.square(), value=-1)
+        for l, ((w, _), (dw, db)) in reversed(list(enumerate(zip(layers, ctx.family.layers(grad))))):
+            dw.copy_(torch.matmul(inputs[l].mT, dz))
+            db.copy_(dz.sum(-2))
+            if l:
+                dz = torch.matmul(dz, w.mT).mul_(slopes[l - 1])
+        dx = torch.matmul(dz, layers[0][0].mT).sum_to_size(x.shape) if ctx.needs_input_grad[2] else None
+        return None, grad, dx
 
 
 def _action_dim(env_family: str) -> int:

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 import latent_envs
-from latent_envs.policies import elu
+from latent_envs.policies import _elu_, _MLPActions
 
 
 @pytest.mark.parametrize(
@@ -82,19 +82,31 @@ def test_medium_policy_actions_do_not_depend_on_the_batch(family):
     assert torch.equal(module(obs[5, 0]), batch[5, 0])
 
 
-def test_elu_is_within_6e8_of_torch():
+def test_elu_is_within_6e8_of_torch_and_its_slope_is_the_derivative():
     x = torch.linspace(-20, 20, 100_001)
-    assert (elu(x) - torch.nn.functional.elu(x)).abs().max() <= 6e-8
+    y, slope = _elu_(x.clone(), slope=True)
+    assert (y - torch.nn.functional.elu(x)).abs().max() <= 6e-8
+    assert torch.equal(_elu_(x.clone())[0], y)
+    ref = x.double().requires_grad_()
+    torch.nn.functional.elu(ref).sum().backward()
+    torch.testing.assert_close(slope.double(), ref.grad, rtol=1e-6, atol=0)
 
 
-def test_elu_gradient_is_torchs_and_values_do_not_depend_on_autograd():
-    x = torch.linspace(-6, 6, 1001, dtype=torch.float64)
-    mine, ref = x.clone().requires_grad_(), x.clone().requires_grad_()
-    weights = torch.cos(x)
-    (elu(mine) * weights).sum().backward()
-    (torch.nn.functional.elu(ref) * weights).sum().backward()
-    torch.testing.assert_close(mine.grad, ref.grad, rtol=1e-12, atol=1e-12)
-    assert torch.equal(elu(mine).detach(), elu(x))
+@pytest.mark.parametrize("family,size,shared", [("mountaincar", "small", False), ("mountaincar", "small", True),
+                                                ("hopper", "medium", True)])
+def test_hand_written_backward_passes_gradcheck(family, size, shared):
+    fam = latent_envs.policy_family(family, size)
+    params = torch.from_numpy(fam.init(0, range(2))).double().requires_grad_()
+    x = torch.randn(3, fam.observation_dim) if shared else torch.randn(2, 1, fam.observation_dim)
+    x = x.double().requires_grad_()
+    assert torch.autograd.gradcheck(lambda p, s: _MLPActions.apply(fam, p, s), (params, x))
+
+
+def test_actions_with_gradients_are_the_actions_without():
+    fam = latent_envs.policy_family("reacher", "medium")
+    params = torch.from_numpy(fam.init(0, range(4)))
+    for obs in (torch.randn(50, 6), torch.randn(4, 1, 6)):
+        assert torch.equal(fam.actions(params.clone().requires_grad_(), obs).detach(), fam.actions(params, obs))
 
 
 def test_check_rejects_bad_parameters():
