@@ -7,8 +7,10 @@ For each family, on the same random Medium policies (seed 0) and the family's fi
 - Gymnasium loop: one ``gym.make`` env, the policy called at every step (``to_module``),
   and the same loop without the policy (pre-drawn random actions: the env's own cost);
 - for the MuJoCo families, the raw ``mj_step`` limit: one MjData stepped ``frame_skip``
-  substeps per env-step with random controls and nothing else — on one core times the
-  number of cores (perfect scaling), and measured with one such thread per core.
+  substeps per env-step with random controls and nothing else, on one core times the
+  number of cores (perfect scaling); and a bare ``mujoco.batch.Batch`` of the engine's
+  default chunk (1,024 simulations, or N if fewer) stepped the same way on every core: the
+  physics the engine runs, without the policy, the resets and the features.
 For reference, the env-only loop of Gymnasium's own scalar ``MountainCarContinuous-v0``; and
 the wall time of evaluating 10,000 Medium Mountain Car policies on all four tasks.
 """
@@ -17,11 +19,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import threading
 import time
 
 import gymnasium as gym
 import mujoco
+import mujoco.batch
 import numpy as np
 import torch
 
@@ -57,32 +59,38 @@ def gym_loop_rate(task: str, policies: np.ndarray, family: latent_envs.MLPPolicy
     return steps / (time.perf_counter() - start)
 
 
-def raw_mj_step_rate(task: str, budget: float, threads: int = 1) -> float:
-    """Env-steps/s of bare ``mj_step`` (``frame_skip`` substeps, random controls), summed over
-    ``threads`` threads, each stepping its own MjData (``mj_step`` releases the GIL)."""
+def raw_mj_step_rate(task: str, budget: float) -> float:
+    """Env-steps/s of bare ``mj_step`` on one MjData (``frame_skip`` substeps, random controls)."""
     env = gym.make(task).unwrapped
     env.reset(seed=0)
-    model, skip = env.model, env.frame_skip
+    model, skip, data = env.model, env.frame_skip, mujoco.MjData(env.model)
     controls = np.random.default_rng(0).uniform(-1, 1, (4096, model.nu))
-    rates: list[float] = []
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < budget:
+        for u in controls:
+            data.ctrl[:] = u
+            mujoco.mj_step(model, data, nstep=skip)
+        steps += len(controls)
+        mujoco.mj_resetData(model, data)
+    return steps / (time.perf_counter() - start)
 
-    def run() -> None:
-        data = mujoco.MjData(model)
-        steps, start = 0, time.perf_counter()
-        while time.perf_counter() - start < budget:
-            for u in controls:
-                data.ctrl[:] = u
-                mujoco.mj_step(model, data, nstep=skip)
-            steps += len(controls)
-            mujoco.mj_resetData(model, data)
-        rates.append(steps / (time.perf_counter() - start))
 
-    workers = [threading.Thread(target=run) for _ in range(threads)]
-    for w in workers:
-        w.start()
-    for w in workers:
-        w.join()
-    return sum(rates)
+def raw_batch_rate(task: str, nsim: int, budget: float) -> float:
+    """Env-steps/s of a bare ``mujoco.batch.Batch`` of ``nsim`` simulations on every core:
+    random controls, ``frame_skip`` substeps a call, a reset every 1,000 steps; no policy."""
+    env = gym.make(task).unwrapped
+    env.reset(seed=0)
+    batch = mujoco.batch.Batch(env.model, nsim)
+    ctrl = batch.bind("ctrl")
+    controls = np.random.default_rng(0).uniform(-1, 1, (16, nsim, env.model.nu))
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < budget:
+        for t in range(1000):
+            ctrl[:] = controls[t % 16]
+            batch.step(nstep=env.frame_skip)
+        steps += 1000 * nsim
+        batch.reset()
+    return steps / (time.perf_counter() - start)
 
 
 def main() -> None:
@@ -93,7 +101,7 @@ def main() -> None:
     cores = os.cpu_count() or 1
     print(f"{cores} CPU cores, torch {torch.__version__} ({torch.get_num_threads()} threads), mujoco {mujoco.__version__}")
     header = (f"{'family':<12}{'task':<24}{'engine':>11}{'gym loop':>10}{'ratio':>8}{'env only':>10}{'ratio':>7}"
-              f"{'raw 1 core x' + str(cores):>15}{'engine/it':>10}{'raw, ' + str(cores) + ' threads':>16}{'engine/it':>10}"
+              f"{'raw 1 core x' + str(cores):>15}{'engine/it':>10}{'raw Batch':>16}{'engine/it':>10}"
               "   (env-steps/s)")
     print(header)
     for name, n in POLICIES.items():
@@ -107,7 +115,7 @@ def main() -> None:
             raw_cols = f"{'-':>15}{'-':>10}{'-':>16}{'-':>10}"
         else:
             ideal = raw_mj_step_rate(task, budget=5 * scale) * cores
-            measured = raw_mj_step_rate(task, budget=5 * scale, threads=cores)
+            measured = raw_batch_rate(task, min(len(policies), 1024), budget=5 * scale)
             raw_cols = f"{ideal:>15,.0f}{engine / ideal:>10.0%}{measured:>16,.0f}{engine / measured:>10.0%}"
         print(f"{name:<12}{task.split('/')[1]:<24}{engine:>11,.0f}{loop:>10,.0f}{engine / loop:>7.0f}x"
               f"{bare:>10,.0f}{engine / bare:>6.1f}x{raw_cols}")
