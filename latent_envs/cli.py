@@ -62,9 +62,9 @@ def _evaluate(args: argparse.Namespace) -> int:
                              progress=not args.quiet)
     print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
     print(result.table())
-    decoder.card["recovery"] = {"box": args.box, "episode_seed": args.seed, "tasks": result.recovery()}
+    decoder.card["recovery"] = result.record(decoder)
     try:
-        decoder.save(folder)
+        decoder.save_card(folder)
         print(f"recovery recorded in {folder / 'decoder.json'}")
     except OSError as error:
         print(f"recovery not recorded in the card ({error})", file=sys.stderr)

@@ -112,8 +112,17 @@ class Decoder:
         tensors.update(mean=self.mean.to(dtype).contiguous(), std=self.std.to(dtype).contiguous(),
                        codes_quantiles=self.codes_quantiles.contiguous())
         atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
+        return self._write_card(folder, _STORAGE[dtype])
+
+    def save_card(self, folder: str | os.PathLike) -> Path:
+        """Rewrite only ``decoder.json`` in ``folder``, beside the weights this decoder was loaded
+        from or saved to (e.g. after recording an evaluation in ``card["recovery"]``): the
+        weights file, float16 or float32, stays as it is."""
+        return self._write_card(Path(folder), self.card.get("storage", _STORAGE[torch.float32]))
+
+    def _write_card(self, folder: Path, storage: str) -> Path:
         card = {"format": FORMAT, **self.card, "latent_dim": self.latent_dim, "num_params": self.family.num_params,
-                "storage": _STORAGE[dtype]}
+                "storage": storage}
         atomic_write(folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n"))
         self.card = {k: v for k, v in card.items() if k != "format"}
         return folder

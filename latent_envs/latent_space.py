@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -44,6 +44,7 @@ class LatentEvaluation:
     latent_returns: dict[str, np.ndarray]  # task -> (G,)
     dataset_returns: dict[str, np.ndarray]  # task -> (n_kept,)
     box: str
+    seed: int = 0  # episode seeds, as latent_envs.evaluate's
 
     @property
     def tasks(self) -> list[str]:
@@ -56,6 +57,16 @@ class LatentEvaluation:
 
     def recovery(self) -> dict[str, float]:
         return {t: recovery(ub_l, lb, ub) for t, (lb, ub, ub_l) in self.bounds().items()}
+
+    def record(self, decoder: Decoder) -> dict[str, Any]:
+        """This evaluation of ``decoder`` as its card's ``"recovery"`` entry: the box, the
+        codes, and per task ``(lb_D, ub_D, ub_L, recovery)``."""
+        low, high = decoder.latent_box(self.box)
+        return {"box": self.box, "episode_seed": self.seed, "codes": len(self.codes),
+                "grid": "a regular grid over the box" if self.codes.shape[1] in GRID_POINTS
+                else "uniform random codes in the box",
+                "box_low": low.tolist(), "box_high": high.tolist(), "tasks": self.recovery(),
+                "bounds": {t: (lb, ub, ub_l, recovery(ub_l, lb, ub)) for t, (lb, ub, ub_l) in self.bounds().items()}}
 
     def table(self) -> str:
         rows = [f"{'task':<28}{'lb_D':>10}{'ub_D':>10}{'ub_L':>10}{'recovery':>10}"]
@@ -112,7 +123,7 @@ def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT
         dataset_scores = dataset_returns(dataset, seed, progress)
     elif set(dataset_scores) != set(tasks) or any(len(dataset_scores[t]) != len(dataset) for t in tasks):
         raise ValueError(f"dataset_scores must hold {len(dataset)} returns for each of {', '.join(tasks)}")
-    return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks}, dict(dataset_scores), box)
+    return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks}, dict(dataset_scores), box, seed)
 
 
 def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: str = "") -> list[Path]:

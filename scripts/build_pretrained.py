@@ -131,13 +131,7 @@ def build(spec: Spec, force: bool = False) -> None:
     dataset = PolicyDataset.load(run / "dataset.npz")
     start = time.perf_counter()
     result = evaluate_latent(shipped, dataset, seed=0, dataset_scores=_dataset_scores(spec, dataset))
-    low, high = shipped.latent_box()
-    bounds = {t: (lb, ub, ubl, r) for (t, (lb, ub, ubl)), r in zip(result.bounds().items(), result.recovery().values())}
-    shipped.card["recovery"] = {
-        "box": result.box, "episode_seed": 0, "codes": len(result.codes),
-        "grid": "uniform random codes in the box" if spec.latent_dim > 3 else "a regular grid over the box",
-        "box_low": low.tolist(), "box_high": high.tolist(), "tasks": result.recovery(), "bounds": bounds,
-    }
+    shipped.card["recovery"] = result.record(shipped)
     shipped.card.pop("history", None)  # the per-epoch losses stay in runs/; the card keeps the final ones
     shipped.card.pop("timings_s", None)
     shipped.save(target, dtype=torch.float16 if spec.float16 else torch.float32)

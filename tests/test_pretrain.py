@@ -577,11 +577,21 @@ def test_cli_pretrain_then_evaluate(tmp_path, capsys):
     assert decoder.latent_dim == 1 and decoder.card["epoch"] == 1 and decoder.family.num_params == 17
     assert decoder.card["training"]["lr"] == 2e-4
     assert PolicyDataset.load(out / "dataset.npz").n == 200
+    decoder.save(out, dtype=torch.float16)
+    weights = (out / WEIGHTS).read_bytes()
     assert main(["evaluate", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
     for task in mountaincar_task_ids():
         assert task in printed
     assert "recovery" in printed and "100 decoded policies" in printed
+    # the evaluation is recorded in the card alone: the float16 weights file is untouched
+    assert (out / WEIGHTS).read_bytes() == weights
+    card = json.loads((out / CARD).read_text())
+    assert card["storage"] == "float16" and card["recovery"]["codes"] == 100
+    assert card["recovery"]["box_low"] == Decoder.load(out).latent_box()[0].tolist()
+    for task in mountaincar_task_ids():
+        lb, ub, ub_l, rec = card["recovery"]["bounds"][task]
+        assert rec == card["recovery"]["tasks"][task] == pytest.approx(recovery(ub_l, lb, ub), nan_ok=True)
     plots = sorted((out / "plots").glob("*.png"))
     assert len(plots) == 4 and all(p.read_bytes().startswith(PNG_MAGIC) for p in plots)
 
