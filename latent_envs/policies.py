@@ -117,6 +117,8 @@ class MLPPolicyFamily:
         Every operation acts on each policy alone, so a policy's actions are bit-identical
         whatever batch it is evaluated in (tested for Small and Medium policies).
         """
+        if torch.is_grad_enabled() and layers[0][0].requires_grad:
+            raise ValueError("forward() computes in place, without gradients: use actions(params, obs) to differentiate")
         return _propagate(layers, self.standardize(obs))
 
     def actions(self, params: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:

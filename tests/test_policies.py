@@ -102,6 +102,15 @@ def test_hand_written_backward_passes_gradcheck(family, size, shared):
     assert torch.autograd.gradcheck(lambda p, s: _MLPActions.apply(fam, p, s), (params, x))
 
 
+def test_forward_refuses_parameters_that_need_gradients():
+    fam = latent_envs.policy_family("mountaincar", "medium")
+    params = torch.from_numpy(fam.init(0, range(2))).requires_grad_()
+    with pytest.raises(ValueError, match="use actions"):
+        fam.forward(fam.layers(params), torch.zeros(2, 1, 2))
+    with torch.no_grad():
+        assert torch.equal(fam.forward(fam.layers(params), torch.zeros(2, 1, 2)), fam.actions(params, torch.zeros(2, 1, 2)))
+
+
 def test_actions_with_gradients_are_the_actions_without():
     fam = latent_envs.policy_family("reacher", "medium")
     params = torch.from_numpy(fam.init(0, range(4)))
