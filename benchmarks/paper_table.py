@@ -1,6 +1,6 @@
 """Mountain Car, Medium policies, 10k dataset, k = 1, 2, 3, seeds 0-2: recovery vs the paper.
 
-Run:  python benchmarks/paper_table.py [--out runs/paper] [--epochs 50] [--keep 0.9]
+Run:  python benchmarks/paper_table.py [--lr 1e-3] [--out runs/paper-lr0.001] [--epochs 50] [--keep 0.9]
 
 Each configuration is trained with ``latent_envs.pretrain`` (resumable: rerun to continue) and
 evaluated with every latent-box reading, on its last-epoch decoder and on its best hold-out
@@ -34,13 +34,13 @@ PAPER = {  # Table 1 / Table 3, Medium policies, 10k dataset: 1D, 2D, 3D
 }
 
 
-def run_one(out: Path, k: int, seed: int, epochs: int, keep: float) -> dict:
+def run_one(out: Path, k: int, seed: int, epochs: int, keep: float, lr: float) -> dict:
     start = time.perf_counter()
     decoder = pretrain("mountaincar", "medium", 10_000, latent_dim=k, seed=seed, out=out, keep=keep,
-                       config=TrainConfig(epochs=epochs), progress=False)
+                       config=TrainConfig(epochs=epochs, lr=lr), progress=False)
     wall = time.perf_counter() - start
     dataset = PolicyDataset.load(out / "dataset.npz")
-    entry = {"k": k, "seed": seed, "keep": keep, "timings_s": dict(decoder.card["timings_s"]), "pipeline_wall_s": wall,
+    entry = {"k": k, "seed": seed, "keep": keep, "lr": lr, "timings_s": dict(decoder.card["timings_s"]), "pipeline_wall_s": wall,
              "history": decoder.card["history"], "evaluations": {}}
     for name, dec in (("last", decoder), ("best", Decoder.load(out / "best"))):
         for box in BOXES if name == "last" else ("minmax",):
@@ -70,24 +70,27 @@ def table(results: list[dict], key: str) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="runs/paper")
+    parser.add_argument("--out", help="results folder (default: runs/paper-lr<LR>)")
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--keep", type=float, default=0.9,
                         help="novelty fraction kept (0.9: drop the least novel 10%%; 0.1: keep the top 10%%)")
+    parser.add_argument("--lr", type=float, default=TrainConfig.lr,
+                        help="autoencoder learning rate (default: the package's, 1e-3; the paper's is 1e-4)")
     args = parser.parse_args()
-    root = Path(args.out)
+    root = Path(args.out or f"runs/paper-lr{args.lr:g}")
     store = root / "results.json"
     results = json.loads(store.read_text()) if store.exists() else []
-    other = {r.get("keep", 0.9) for r in results} - {args.keep}  # entries before --keep kept 0.9
-    if other:
-        parser.error(f"{store} holds runs with keep={sorted(other)}, not {args.keep}: use another --out")
+    for name, before in (("keep", 0.9), ("lr", 1e-4)):  # entries written before the option had this value
+        other = {r.get(name, before) for r in results} - {getattr(args, name)}
+        if other:
+            parser.error(f"{store} holds runs with {name}={sorted(other)}, not {getattr(args, name)}: use another --out")
     for k in args.dims:
         for seed in args.seeds:
             if any(r["k"] == k and r["seed"] == seed for r in results):
                 continue
-            entry = run_one(root / f"mc-medium-10k-{k}d-s{seed}", k, seed, args.epochs, args.keep)
+            entry = run_one(root / f"mc-medium-10k-{k}d-s{seed}", k, seed, args.epochs, args.keep, args.lr)
             results.append(entry)
             atomic_write(store, lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
             t = entry["timings_s"]

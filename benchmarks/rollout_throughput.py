@@ -11,8 +11,10 @@ For each family, on the same random Medium policies (seed 0) and the family's fi
   number of cores (perfect scaling); and a bare ``mujoco.batch.Batch`` of the engine's
   default chunk (1,024 simulations, or N if fewer) stepped the same way on every core: the
   physics the engine runs, without the policy, the resets and the features.
-For reference, the env-only loop of Gymnasium's own scalar ``MountainCarContinuous-v0``; and
-the wall time of evaluating 10,000 Medium Mountain Car policies on all four tasks.
+For reference, the env-only loop of Gymnasium's own scalar ``MountainCarContinuous-v0``; the
+Mountain Car engine at other chunk sizes (episodes simulated at once: at 512 the chunk's
+weights fit in the two cores' L2 caches, at 4,096, the default, they do not); and the wall
+time of evaluating 10,000 Medium Mountain Car policies on all four tasks.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ import latent_envs
 POLICIES = {"mountaincar": 10_000, "reacher": 2_048, "hopper": 4_096, "halfcheetah": 512}
 
 
-def engine_rate(task: str, policies: np.ndarray) -> float:
+def engine_rate(task: str, policies: np.ndarray, chunk_size: int | None = None) -> float:
     start = time.perf_counter()
-    result = latent_envs.evaluate(task, policies, progress=False)
+    result = latent_envs.evaluate(task, policies, chunk_size=chunk_size, progress=False)
     elapsed = time.perf_counter() - start
     return result.lengths[latent_envs.find_task(task).id].sum() / elapsed
 
@@ -122,6 +124,10 @@ def main() -> None:
     reference = gym_loop_rate("MountainCarContinuous-v0", np.zeros((10_000, 1)), None, budget=5 * scale)
     print(f"Gymnasium's MountainCarContinuous-v0, env only: {reference:,.0f} env-steps/s")
     policies = latent_envs.policy_family("mountaincar", "medium").init(0, range(10_000))
+    rates = {c: engine_rate(latent_envs.list_tasks("mountaincar")[0], policies, chunk_size=c)
+             for c in (512, 1024, 2048, 4096, 8192)}
+    print("Mountain Car engine by chunk size: " + ", ".join(f"{c:,}: {r / 1e6:.2f}M" for c, r in rates.items())
+          + " env-steps/s")
     start = time.perf_counter()
     latent_envs.evaluate(latent_envs.list_tasks("mountaincar"), policies, progress=False)
     print(f"10,000 Medium Mountain Car policies on all four tasks: {time.perf_counter() - start:.1f} s")

@@ -7,9 +7,11 @@ activation, whose output is de-standardised back to parameters. The loss is beha
 
     L_B = 1 / (N M') sum_i sum_j || pi_theta_i(s_j) - pi_theta^_i(s_j) ||^2,  theta^ = g(f(theta))
 
-over a fresh subset of M' = 1000 probe states at every step. Adam (lr 1e-4), batch 64, 50
-epochs, ReduceLROnPlateau halving the rate after 15 epochs without improvement of the
-loss on a 20% hold-out. Every epoch ends with an atomic checkpoint, so a run resumes where it
+over a fresh subset of M' = 1000 probe states at every step. Adam, batch 64, 50 epochs,
+ReduceLROnPlateau halving the rate after 15 epochs without improvement of the loss on a 20%
+hold-out. The learning rate is 1e-3 for every family, not the paper's 1e-4: in those 50 epochs
+(about 5,600 steps on 9,000 policies) 1e-4 leaves the autoencoder under-trained, so that its
+decoders miss behaviours of the dataset (docs/results.md). Every epoch ends with an atomic checkpoint, so a run resumes where it
 stopped and reaches the same decoder as an uninterrupted one.
 """
 
@@ -32,11 +34,11 @@ from .probes import action_signatures, probe_states
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Autoencoder training settings (defaults: the paper's)."""
+    """Autoencoder training settings (defaults: the paper's, but for ``lr``: 1e-3, not 1e-4)."""
 
     latent_dim: int = 2
     epochs: int = 50
-    lr: float = 1e-4
+    lr: float = 1e-3
     batch_size: int = 64
     holdout: float = 0.2
     probe_subset: int = 1000

@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
     pre.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="training epochs (default 50, the paper's)")
     pre.add_argument("--lr", type=float, default=TrainConfig.lr,
-                     help="Adam learning rate (default 1e-4, the paper's; the bundled Hopper and HalfCheetah decoders use 1e-3)")
+                     help="Adam learning rate (default 1e-3; the paper's 1e-4 under-trains in 50 epochs)")
     pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)

@@ -61,17 +61,16 @@ class Spec:
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
 # then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores) last. Reacher uses 10k policies, not the
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
-# Hopper and HalfCheetah train at lr 1e-3, not the paper's 1e-4: at 1e-4 their decoders collapse
-# towards policies that act alike in every state (HalfCheetah recovers nothing at all); see
-# benchmarks/learning_rate.py and docs/results.md.
+# All train at the package's default lr 1e-3 but the Large one, built at the paper's 1e-4 before that default
+# changed (see TrainConfig and docs/results.md); rebuilding it takes about two hours here.
 SPECS = (
     [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
     + [Spec("mountaincar", "small", 3)]
-    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8, lr=1e-3), Spec("hopper", "medium", 8, lr=1e-3)]
+    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8), Spec("hopper", "medium", 8)]
     + [Spec("reacher", "medium", k) for k in (2, 3, 8)]
-    + [Spec("halfcheetah", "medium", k, lr=1e-3) for k in (5, 16)]
-    + [Spec("hopper", "medium", k, lr=1e-3) for k in (5, 16)]
-    + [Spec("mountaincar", "large", 2, float16=True)]
+    + [Spec("halfcheetah", "medium", k) for k in (5, 16)]
+    + [Spec("hopper", "medium", k) for k in (5, 16)]
+    + [Spec("mountaincar", "large", 2, float16=True, lr=1e-4)]
 )
 
 

@@ -340,7 +340,7 @@ def test_checkpoint_of_another_configuration_is_refused(small_dataset, tmp_path)
     config = TrainConfig(epochs=2)
     train_autoencoder(small_dataset, config, checkpoint=tmp_path / "c.pt", stop_after=1, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
-        train_autoencoder(small_dataset, replace(config, lr=1e-3), checkpoint=tmp_path / "c.pt", progress=False)
+        train_autoencoder(small_dataset, replace(config, lr=config.lr / 10), checkpoint=tmp_path / "c.pt", progress=False)
     other = replace(small_dataset, seed=1, indices=small_dataset.indices[:-1])
     with pytest.raises(ValueError, match="another configuration or dataset"):
         train_autoencoder(other, config, checkpoint=tmp_path / "c.pt", progress=False)
