@@ -1,6 +1,6 @@
 """Mountain Car, Medium policies, 10k dataset, k = 1, 2, 3, seeds 0-2: recovery vs the paper.
 
-Run:  python benchmarks/paper_table.py [--lr 1e-3] [--out runs/paper-lr0.001] [--epochs 50] [--keep 0.9]
+Run:  python benchmarks/paper_table.py [--lr 1e-4] [--out runs/paper-lr0.0001] [--epochs 50] [--keep 0.9]
 
 Each configuration is trained with ``latent_envs.pretrain`` (resumable: rerun to continue) and
 evaluated with every latent-box reading, on its last-epoch decoder and on its best hold-out
@@ -20,6 +20,7 @@ import numpy as np
 
 from latent_envs._io import atomic_write
 from latent_envs.autoencoder import TrainConfig
+from latent_envs.catalogue import load_family
 from latent_envs.dataset import PolicyDataset
 from latent_envs.decoder import BOXES, Decoder
 from latent_envs.latent_space import evaluate_latent, recovery
@@ -76,8 +77,8 @@ def main() -> None:
     parser.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--keep", type=float, default=0.9,
                         help="novelty fraction kept (0.9: drop the least novel 10%%; 0.1: keep the top 10%%)")
-    parser.add_argument("--lr", type=float, default=TrainConfig.lr,
-                        help="autoencoder learning rate (default: the package's, 1e-3; the paper's is 1e-4)")
+    parser.add_argument("--lr", type=float, default=load_family("mountaincar").autoencoder_lr,
+                        help="autoencoder learning rate (default: the catalogue's, the paper's 1e-4)")
     args = parser.parse_args()
     root = Path(args.out or f"runs/paper-lr{args.lr:g}")
     store = root / "results.json"

@@ -9,16 +9,16 @@ activation, whose output is de-standardised back to parameters. The loss is beha
 
 over a fresh subset of M' = 1000 probe states at every step. Adam, batch 64, 50 epochs,
 ReduceLROnPlateau halving the rate after 15 epochs without improvement of the loss on a 20%
-hold-out. The learning rate is 1e-3 for every family, not the paper's 1e-4: in those 50 epochs
-(about 5,600 steps on 9,000 policies) 1e-4 leaves the autoencoder under-trained, so that its
-decoders miss behaviours of the dataset (docs/results.md). Every epoch ends with an atomic checkpoint, so a run resumes where it
+hold-out. The learning rate is the family's catalogue entry ``autoencoder_lr``: the paper's
+1e-4 for Mountain Car and Reacher, 1e-3 for Hopper and HalfCheetah, whose decoders collapse to
+state-independent actions at 1e-4 (docs/results.md). Every epoch ends with an atomic checkpoint, so a run resumes where it
 stopped and reaches the same decoder as an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from ._io import atomic_write
+from .catalogue import load_family
 from .dataset import PolicyDataset
 from .policies import MLPPolicyFamily
 from .probes import action_signatures, probe_states
@@ -34,11 +35,12 @@ from .probes import action_signatures, probe_states
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Autoencoder training settings (defaults: the paper's, but for ``lr``: 1e-3, not 1e-4)."""
+    """Autoencoder training settings (defaults: the paper's; ``lr=None``: the family's
+    catalogue rate, :attr:`~latent_envs.catalogue.FamilySpec.autoencoder_lr`)."""
 
     latent_dim: int = 2
     epochs: int = 50
-    lr: float = 1e-3
+    lr: float | None = None
     batch_size: int = 64
     holdout: float = 0.2
     probe_subset: int = 1000
@@ -47,7 +49,7 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        checks = {"latent_dim": self.latent_dim >= 1, "epochs": self.epochs >= 0, "lr": self.lr > 0,
+        checks = {"latent_dim": self.latent_dim >= 1, "epochs": self.epochs >= 0, "lr": self.lr is None or self.lr > 0,
                   "batch_size": self.batch_size >= 1, "holdout": 0 < self.holdout < 1,
                   "probe_subset": self.probe_subset >= 1, "plateau_patience": self.plateau_patience >= 0,
                   "plateau_factor": 0 < self.plateau_factor < 1, "seed": self.seed >= 0}
@@ -136,8 +138,11 @@ def train_autoencoder(
     """Train on ``dataset``; resume from ``checkpoint`` if it exists, and update it every epoch.
 
     ``stop_after`` ends the run after that many epochs in this call (to test resumption).
+    The result's ``config`` holds the learning rate used (the family's if ``config.lr`` is None).
     """
     family = dataset.policy_family
+    if config.lr is None:
+        config = replace(config, lr=load_family(dataset.family).autoencoder_lr)
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     params = torch.from_numpy(dataset.params())

@@ -2,7 +2,8 @@
 
 Each environment family has one JSON file in ``tasks/`` (installed as the package data
 ``latent_envs.tasks``) holding its horizon, the state bounds that standardise policy inputs,
-the policy sizes, the thresholds of its terminations and, per task, a reward *specification*.
+the policy sizes, the thresholds of its terminations, the default learning rate of its
+autoencoder and, per task, a reward *specification*.
 The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
 """
@@ -56,6 +57,7 @@ class FamilySpec:
     observation_names: tuple[str, ...]
     policy_sizes: Mapping[str, tuple[int, ...]]
     latent_decoder: str  #: the bundled decoder of the family's latent tasks
+    autoencoder_lr: float  #: the Adam rate ``pretrain`` trains this family's autoencoders at by default
     parameters: Mapping[str, Any]
     tasks: Mapping[str, TaskSpec]
 
@@ -100,6 +102,7 @@ def load_family(name: str) -> FamilySpec:
         observation_names=tuple(bounds["names"]),
         policy_sizes=MappingProxyType({k: tuple(v) for k, v in raw["policy_sizes"].items()}),
         latent_decoder=raw["latent_decoder"],
+        autoencoder_lr=float(raw["autoencoder_lr"]),
         parameters=MappingProxyType(dict(raw["parameters"])),
         tasks=MappingProxyType(tasks),
     )

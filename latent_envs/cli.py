@@ -133,8 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--keep", type=float, default=0.9, help="fraction of the most novel policies kept")
     pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
     pre.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="training epochs (default 50, the paper's)")
-    pre.add_argument("--lr", type=float, default=TrainConfig.lr,
-                     help="Adam learning rate (default 1e-3; the paper's 1e-4 under-trains in 50 epochs)")
+    pre.add_argument("--lr", type=float, default=None,
+                     help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
+                          "1e-3 for hopper and halfcheetah)")
     pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)

@@ -45,7 +45,7 @@ class Spec:
     n: int = 10_000
     seed: int = 0
     float16: bool = False
-    lr: float = TrainConfig.lr
+    lr: float | None = None  #: None: the family's catalogue rate
 
     @property
     def name(self) -> str:
@@ -53,7 +53,7 @@ class Spec:
 
     @property
     def command(self) -> str:
-        lr = "" if self.lr == TrainConfig.lr else f" --lr {self.lr:g}"
+        lr = "" if self.lr is None else f" --lr {self.lr:g}"
         return (f"latent-envs pretrain --env {self.family} --policy {self.size} --n {self.n} "
                 f"--latent-dim {self.latent_dim} --seed {self.seed}{lr} --out runs/pretrained/{self.name}")
 
@@ -61,16 +61,18 @@ class Spec:
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
 # then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores) last. Reacher uses 10k policies, not the
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
-# All train at the package's default lr 1e-3 but the Large one, built at the paper's 1e-4 before that default
-# changed (see TrainConfig and docs/results.md); rebuilding it takes about two hours here.
+# Every decoder trains at its family's catalogue rate (tasks/*.json "autoencoder_lr"): the paper's 1e-4 for
+# Mountain Car and Reacher; 1e-3 for Hopper and HalfCheetah, whose decoders collapse towards policies that act
+# alike in every state at 1e-4 (benchmarks/learning_rate.py, docs/results.md). Those were built with an explicit
+# --lr 1e-3, recorded in their READMEs.
 SPECS = (
     [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
     + [Spec("mountaincar", "small", 3)]
-    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8), Spec("hopper", "medium", 8)]
+    + [Spec("reacher", "medium", 5), Spec("halfcheetah", "medium", 8, lr=1e-3), Spec("hopper", "medium", 8, lr=1e-3)]
     + [Spec("reacher", "medium", k) for k in (2, 3, 8)]
-    + [Spec("halfcheetah", "medium", k) for k in (5, 16)]
-    + [Spec("hopper", "medium", k) for k in (5, 16)]
-    + [Spec("mountaincar", "large", 2, float16=True, lr=1e-4)]
+    + [Spec("halfcheetah", "medium", k, lr=1e-3) for k in (5, 16)]
+    + [Spec("hopper", "medium", k, lr=1e-3) for k in (5, 16)]
+    + [Spec("mountaincar", "large", 2, float16=True)]
 )
 
 

@@ -24,6 +24,7 @@ from latent_envs.autoencoder import (
     loss_chunk,
     train_autoencoder,
 )
+from latent_envs.catalogue import load_family
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
 from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
@@ -336,11 +337,20 @@ def test_training_resumes_to_the_same_model(small_dataset, tmp_path):
     assert torch.load(tmp_path / "part.pt", weights_only=False)["history"] == full.history
 
 
+@pytest.mark.parametrize("family", ["mountaincar", "hopper"])
+def test_learning_rate_defaults_to_the_family_catalogue_rate(small_dataset, family):
+    dataset = small_dataset if family == "mountaincar" else generate_dataset(family, "small", n=40, seed=0, progress=False)
+    expected = {"mountaincar": 1e-4, "hopper": 1e-3}[family]  # the paper's; Hopper's collapses at 1e-4
+    assert load_family(family).autoencoder_lr == expected
+    assert train_autoencoder(dataset, TrainConfig(epochs=0), progress=False).config.lr == expected
+    assert train_autoencoder(dataset, TrainConfig(epochs=0, lr=3e-3), progress=False).config.lr == 3e-3
+
+
 def test_checkpoint_of_another_configuration_is_refused(small_dataset, tmp_path):
-    config = TrainConfig(epochs=2)
+    config = TrainConfig(epochs=2, lr=1e-4)
     train_autoencoder(small_dataset, config, checkpoint=tmp_path / "c.pt", stop_after=1, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
-        train_autoencoder(small_dataset, replace(config, lr=config.lr / 10), checkpoint=tmp_path / "c.pt", progress=False)
+        train_autoencoder(small_dataset, replace(config, lr=1e-3), checkpoint=tmp_path / "c.pt", progress=False)
     other = replace(small_dataset, seed=1, indices=small_dataset.indices[:-1])
     with pytest.raises(ValueError, match="another configuration or dataset"):
         train_autoencoder(other, config, checkpoint=tmp_path / "c.pt", progress=False)
@@ -354,6 +364,7 @@ def test_pretrain_writes_the_decoder_the_best_decoder_and_the_dataset(pretrained
     card = json.loads((out / CARD).read_text())
     assert (card["family"], card["size"], card["latent_dim"], card["num_params"]) == ("mountaincar", "small", 2, 17)
     assert card["epoch"] == 2 and len(card["history"]) == 2
+    assert card["training"]["lr"] == 1e-4  # Mountain Car's catalogue rate, recorded resolved
     best = json.loads((out / "best" / CARD).read_text())
     holdouts = [h["holdout"] for h in card["history"]]
     assert best["epoch"] == 1 + int(np.argmin(holdouts))
