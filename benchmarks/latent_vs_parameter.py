@@ -23,8 +23,8 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -149,7 +149,7 @@ def main() -> None:
                 start = time.perf_counter()
                 record = {"seed": seed, **run(seed)}
                 record["seconds"] = time.perf_counter() - start
-                atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(record)))
+                atomic_write(path, lambda tmp, record=record: Path(tmp).write_text(json.dumps(record)))
                 print(f"{label} seed {seed}: final {np.mean(record['final_returns']):.2f}, "
                       f"{record['env_steps']:,} steps, {record['seconds']:.0f} s", flush=True)
     print(table())

@@ -68,13 +68,17 @@ def run_one(family: str, k: int, lr: float) -> dict:
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| family | k | lr | train / hold-out loss | action std over states (decoded / dataset) | recovery per task |",
-             "|---|---:|---:|---|---|---|"]
+    lines = [
+        "| family | k | lr | train / hold-out loss | action std over states (decoded / dataset) | recovery per task |",
+        "|---|---:|---:|---|---|---|",
+    ]
     for r in sorted(results, key=lambda r: (r["family"], r["k"], r["lr"])):
         rec = ", ".join(f"{t.removesuffix('-v0')} {v:.2f}" for t, v in r["recovery"].items())
         spread = r["action_spread"]
-        lines.append(f"| {r['family']} | {r['k']} | {r['lr']:g} | {r['losses']['train']:.3f} / {r['losses']['holdout']:.3f} "
-                     f"| {spread['decoded']:.3f} / {spread['dataset']:.3f} | {rec} |")
+        lines.append(
+            f"| {r['family']} | {r['k']} | {r['lr']:g} | {r['losses']['train']:.3f} / {r['losses']['holdout']:.3f} "
+            f"| {spread['decoded']:.3f} / {spread['dataset']:.3f} | {rec} |"
+        )
     return "\n".join(lines)
 
 

@@ -41,14 +41,25 @@ def run_one(out: Path, k: int, seed: int, epochs: int, keep: float, lr: float) -
                        config=TrainConfig(epochs=epochs, lr=lr), progress=False)
     wall = time.perf_counter() - start
     dataset = PolicyDataset.load(out / "dataset.npz")
-    entry = {"k": k, "seed": seed, "keep": keep, "lr": lr, "timings_s": dict(decoder.card["timings_s"]), "pipeline_wall_s": wall,
-             "history": decoder.card["history"], "evaluations": {}}
+    entry = {
+        "k": k,
+        "seed": seed,
+        "keep": keep,
+        "lr": lr,
+        "timings_s": dict(decoder.card["timings_s"]),
+        "pipeline_wall_s": wall,
+        "history": decoder.card["history"],
+        "evaluations": {},
+    }
     for name, dec in (("last", decoder), ("best", Decoder.load(out / "best"))):
         for box in BOXES if name == "last" else ("minmax",):
             t = time.perf_counter()
             result = evaluate_latent(dec, dataset, box=box, progress=False)
-            entry["evaluations"][f"{name}/{box}"] = {"bounds": result.bounds(), "seconds": time.perf_counter() - t,
-                                                     "best_epoch": dec.card["epoch"]}
+            entry["evaluations"][f"{name}/{box}"] = {
+                "bounds": result.bounds(),
+                "seconds": time.perf_counter() - t,
+                "best_epoch": dec.card["epoch"],
+            }
     return entry
 
 
@@ -64,8 +75,13 @@ def table(results: list[dict], key: str) -> list[str]:
             lb, ub = np.mean([b[0] for b in runs]), np.mean([b[1] for b in runs])
             rec = [recovery(b[2], lb, ub) for b in runs]
             cells.append(f"{np.mean(rec):.2f} ± {np.std(rec):.2f} (n={len(rec)})")
-        lines.append(f"| {task.removeprefix('MountainCar').removesuffix('-v0').lower()} | " + " | ".join(cells)
-                     + " | " + " / ".join(f"{v:.2f}" for v in PAPER[task]) + " |")
+        lines.append(
+            f"| {task.removeprefix('MountainCar').removesuffix('-v0').lower()} | "
+            + " | ".join(cells)
+            + " | "
+            + " / ".join(f"{v:.2f}" for v in PAPER[task])
+            + " |"
+        )
     return lines
 
 
@@ -75,10 +91,18 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument("--keep", type=float, default=0.9,
-                        help="novelty fraction kept (0.9: drop the least novel 10%%; 0.1: keep the top 10%%)")
-    parser.add_argument("--lr", type=float, default=load_family("mountaincar").autoencoder_lr,
-                        help="autoencoder learning rate (default: the catalogue's, the paper's 1e-4)")
+    parser.add_argument(
+        "--keep",
+        type=float,
+        default=0.9,
+        help="novelty fraction kept (0.9: drop the least novel 10%%; 0.1: keep the top 10%%)",
+    )
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=load_family("mountaincar").autoencoder_lr,
+        help="autoencoder learning rate (default: the catalogue's, the paper's 1e-4)",
+    )
     args = parser.parse_args()
     root = Path(args.out or f"runs/paper-lr{args.lr:g}")
     store = root / "results.json"
@@ -86,7 +110,9 @@ def main() -> None:
     for name, before in (("keep", 0.9), ("lr", 1e-4)):  # entries written before the option had this value
         other = {r.get(name, before) for r in results} - {getattr(args, name)}
         if other:
-            parser.error(f"{store} holds runs with {name}={sorted(other)}, not {getattr(args, name)}: use another --out")
+            parser.error(
+                f"{store} holds runs with {name}={sorted(other)}, not {getattr(args, name)}: use another --out"
+            )
     for k in args.dims:
         for seed in args.seeds:
             if any(r["k"] == k and r["seed"] == seed for r in results):
@@ -95,8 +121,11 @@ def main() -> None:
             results.append(entry)
             atomic_write(store, lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
             t = entry["timings_s"]
-            print(f"k={k} seed={seed}: generate {t['generate']:.1f} s, novelty {t['novelty']:.1f} s, "
-                  f"train {t['train_this_run']:.1f} s, pipeline {entry['pipeline_wall_s']:.1f} s", flush=True)
+            print(
+                f"k={k} seed={seed}: generate {t['generate']:.1f} s, novelty {t['novelty']:.1f} s, "
+                f"train {t['train_this_run']:.1f} s, pipeline {entry['pipeline_wall_s']:.1f} s",
+                flush=True,
+            )
     for key in ["last/minmax", "last/tukey", "last/iqr", "best/minmax"]:
         print(f"\nRecovery, {key.replace('/', ' decoder, box ')}:")
         print("\n".join(table(results, key)))

@@ -101,10 +101,14 @@ def main() -> None:
     args = parser.parse_args()
     scale = 0.1 if args.quick else 1.0
     cores = os.cpu_count() or 1
-    print(f"{cores} CPU cores, torch {torch.__version__} ({torch.get_num_threads()} threads), mujoco {mujoco.__version__}")
-    header = (f"{'family':<12}{'task':<24}{'engine':>11}{'gym loop':>10}{'ratio':>8}{'env only':>10}{'ratio':>7}"
-              f"{'raw 1 core x' + str(cores):>15}{'engine/it':>10}{'raw Batch':>16}{'engine/it':>10}"
-              "   (env-steps/s)")
+    print(
+        f"{cores} CPU cores, torch {torch.__version__} ({torch.get_num_threads()} threads), mujoco {mujoco.__version__}"
+    )
+    header = (
+        f"{'family':<12}{'task':<24}{'engine':>11}{'gym loop':>10}{'ratio':>8}{'env only':>10}{'ratio':>7}"
+        f"{'raw 1 core x' + str(cores):>15}{'engine/it':>10}{'raw Batch':>16}{'engine/it':>10}"
+        "   (env-steps/s)"
+    )
     print(header)
     for name, n in POLICIES.items():
         family = latent_envs.policy_family(name, "medium")
@@ -119,15 +123,22 @@ def main() -> None:
             ideal = raw_mj_step_rate(task, budget=5 * scale) * cores
             measured = raw_batch_rate(task, min(len(policies), 1024), budget=5 * scale)
             raw_cols = f"{ideal:>15,.0f}{engine / ideal:>10.0%}{measured:>16,.0f}{engine / measured:>10.0%}"
-        print(f"{name:<12}{task.split('/')[1]:<24}{engine:>11,.0f}{loop:>10,.0f}{engine / loop:>7.0f}x"
-              f"{bare:>10,.0f}{engine / bare:>6.1f}x{raw_cols}")
+        print(
+            f"{name:<12}{task.split('/')[1]:<24}{engine:>11,.0f}{loop:>10,.0f}{engine / loop:>7.0f}x"
+            f"{bare:>10,.0f}{engine / bare:>6.1f}x{raw_cols}"
+        )
     reference = gym_loop_rate("MountainCarContinuous-v0", np.zeros((10_000, 1)), None, budget=5 * scale)
     print(f"Gymnasium's MountainCarContinuous-v0, env only: {reference:,.0f} env-steps/s")
     policies = latent_envs.policy_family("mountaincar", "medium").init(0, range(10_000))
-    rates = {c: engine_rate(latent_envs.list_tasks("mountaincar")[0], policies, chunk_size=c)
-             for c in (512, 1024, 2048, 4096, 8192)}
-    print("Mountain Car engine by chunk size: " + ", ".join(f"{c:,}: {r / 1e6:.2f}M" for c, r in rates.items())
-          + " env-steps/s")
+    rates = {
+        c: engine_rate(latent_envs.list_tasks("mountaincar")[0], policies, chunk_size=c)
+        for c in (512, 1024, 2048, 4096, 8192)
+    }
+    print(
+        "Mountain Car engine by chunk size: "
+        + ", ".join(f"{c:,}: {r / 1e6:.2f}M" for c, r in rates.items())
+        + " env-steps/s"
+    )
     start = time.perf_counter()
     latent_envs.evaluate(latent_envs.list_tasks("mountaincar"), policies, progress=False)
     print(f"10,000 Medium Mountain Car policies on all four tasks: {time.perf_counter() - start:.1f} s")

@@ -14,7 +14,9 @@ import latent_envs  # noqa: F401  (registers the latent tasks)
 from latent_envs.optim import PAPER_SETTINGS, PGPE
 
 
-def main(generations: int = 50, seed: int = 0, env_id: str = "latent_envs/LatentMountainCarStandard-v0") -> tuple[np.ndarray, float]:
+def main(
+    generations: int = 50, seed: int = 0, env_id: str = "latent_envs/LatentMountainCarStandard-v0"
+) -> tuple[np.ndarray, float]:
     """Run Latent PGPE with the paper's Mountain Car settings; return the centre and its last return."""
     settings = {k: v for k, v in PAPER_SETTINGS["mountaincar"].items() if k != "generations"}
     envs = gym.make_vec(env_id, num_envs=settings["popsize"])

@@ -13,7 +13,9 @@ import numpy as np
 import latent_envs  # noqa: F401  (registers the latent tasks)
 
 
-def main(budget: int = 50, seed: int = 0, env_id: str = "latent_envs/LatentMountainCarStandard-v0") -> tuple[np.ndarray, float]:
+def main(
+    budget: int = 50, seed: int = 0, env_id: str = "latent_envs/LatentMountainCarStandard-v0"
+) -> tuple[np.ndarray, float]:
     """Try ``budget`` random latent codes; return the best code and its return."""
     env = gym.make(env_id)
     env.action_space.seed(seed)

@@ -13,8 +13,13 @@ from stable_baselines3 import PPO, SAC
 from latent_envs import LatentActionEnv
 
 
-def main(algo: str = "sac", steps: int = 400, seed: int = 0,
-         task: str = "latent_envs/MountainCarStandard-v0", decoder: str = "mountaincar-medium-2d") -> tuple[np.ndarray, float]:
+def main(
+    algo: str = "sac",
+    steps: int = 400,
+    seed: int = 0,
+    task: str = "latent_envs/MountainCarStandard-v0",
+    decoder: str = "mountaincar-medium-2d",
+) -> tuple[np.ndarray, float]:
     """Train ``algo`` for ``steps`` evaluations; return its deterministic code and that code's return."""
     env = LatentActionEnv(task, decoder)
     if algo == "ppo":  # every episode is one step: short rollouts, no discounting

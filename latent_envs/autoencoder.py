@@ -79,7 +79,9 @@ class BehaviourAutoencoder(nn.Module):
         return self.decode(self.encode(theta))
 
 
-def behaviour_loss(family: MLPPolicyFamily, decoded: torch.Tensor, target: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+def behaviour_loss(
+    family: MLPPolicyFamily, decoded: torch.Tensor, target: torch.Tensor, states: torch.Tensor
+) -> torch.Tensor:
     """Mean over policies and states of the squared action error (``target``: (N, M, A))."""
     return (family.actions(decoded, states) - target).square().sum(-1).mean()
 
@@ -96,8 +98,9 @@ def loss_chunk(family: MLPPolicyFamily, num_states: int) -> int:
     return max(_MIN_CHUNK, _CHUNK_BYTES // (4 * num_states * max(family.hidden)))
 
 
-def behaviour_loss_backward(family: MLPPolicyFamily, decoded: torch.Tensor, target: torch.Tensor,
-                            states: torch.Tensor) -> float:
+def behaviour_loss_backward(
+    family: MLPPolicyFamily, decoded: torch.Tensor, target: torch.Tensor, states: torch.Tensor
+) -> float:
     """:func:`behaviour_loss`, backpropagated into ``decoded``'s graph; returns its value.
 
     The loss is a mean of independent per-policy terms, so it is run a :func:`loss_chunk` of
@@ -157,9 +160,12 @@ def train_autoencoder(
     targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy())).reshape(n, len(states), -1)
     train = params[train_rows]
     model = BehaviourAutoencoder(family.num_params, config.latent_dim, train.mean(0), train.std(0).clamp_min(1e-6))
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel per step (CPU: torch >= 2.4)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=config.lr, fused=True
+    )  # one kernel per step (CPU: torch >= 2.4)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        optimizer, mode="min", factor=config.plateau_factor, patience=config.plateau_patience)
+        optimizer, mode="min", factor=config.plateau_factor, patience=config.plateau_patience
+    )
     m_sub = min(config.probe_subset, len(states))
     hold_states = torch.randperm(len(states), generator=gen)[:m_sub]
     history: list[dict[str, float]] = []
@@ -176,8 +182,14 @@ def train_autoencoder(
         torch.set_rng_state(state["torch_rng"])
         history, best_state = state["history"], state["best"]
     done = 0
-    with tqdm(total=config.epochs, initial=len(history), desc=f"train {config.latent_dim}D autoencoder",
-              unit="epoch", leave=False, disable=(not progress) if progress is not None else None) as bar:
+    with tqdm(
+        total=config.epochs,
+        initial=len(history),
+        desc=f"train {config.latent_dim}D autoencoder",
+        unit="epoch",
+        leave=False,
+        disable=(not progress) if progress is not None else None,
+    ) as bar:
         while len(history) < config.epochs and (stop_after is None or done < stop_after):
             model.train()
             order = train_rows[torch.randperm(len(train_rows), generator=gen)]
@@ -191,20 +203,38 @@ def train_autoencoder(
                 total, count = total + loss * len(rows), count + len(rows)
             model.eval()
             with torch.no_grad():
-                hold = sum(
-                    behaviour_loss(family, model(params[r]), targets[r][:, hold_states], states[hold_states]).item() * len(r)
-                    for r in hold_rows.split(loss_chunk(family, m_sub))) / n_hold
+                hold = (
+                    sum(
+                        behaviour_loss(family, model(params[r]), targets[r][:, hold_states], states[hold_states]).item()
+                        * len(r)
+                        for r in hold_rows.split(loss_chunk(family, m_sub))
+                    )
+                    / n_hold
+                )
             scheduler.step(hold)
             if not history or hold < min(h["holdout"] for h in history):
                 best_state = {k: v.clone() for k, v in model.state_dict().items()}
-            history.append({"epoch": len(history) + 1, "train": total / count, "holdout": hold,
-                            "lr": optimizer.param_groups[0]["lr"]})
+            history.append(
+                {
+                    "epoch": len(history) + 1,
+                    "train": total / count,
+                    "holdout": hold,
+                    "lr": optimizer.param_groups[0]["lr"],
+                }
+            )
             if path is not None:
-                state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                         "scheduler": scheduler.state_dict(), "generator": gen.get_state(),
-                         "torch_rng": torch.get_rng_state(), "history": history, "best": best_state,
-                         "config": asdict(config), "dataset": _dataset_key(dataset)}
-                atomic_write(path, lambda tmp: torch.save(state, tmp))
+                state = {
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "generator": gen.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "history": history,
+                    "best": best_state,
+                    "config": asdict(config),
+                    "dataset": _dataset_key(dataset),
+                }
+                atomic_write(path, lambda tmp, state=state: torch.save(state, tmp))
             done += 1
             bar.update()
             bar.set_postfix(train=f"{total / count:.4f}", holdout=f"{hold:.4f}")

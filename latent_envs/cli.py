@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -68,7 +68,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(f"recovery recorded in {folder / 'decoder.json'}")
     except OSError as error:
         print(f"recovery not recorded in the card ({error})", file=sys.stderr)
-    plots = plot_landscapes(result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D")
+    plots = plot_landscapes(
+        result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D"
+    )
     print(f"landscape plots: {plots[0].parent}/")
     return 0
 
@@ -76,11 +78,21 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _optimize(args: argparse.Namespace) -> int:
     from .optimize import optimize
 
-    result = optimize(args.env_id, args.decoder, args.algo, args.generations, args.seed, args.out,
-                      final_episodes=args.final_episodes, progress=not args.quiet)
+    result = optimize(
+        args.env_id,
+        args.decoder,
+        args.algo,
+        args.generations,
+        args.seed,
+        args.out,
+        final_episodes=args.final_episodes,
+        progress=not args.quiet,
+    )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
-    print(f"solution: latent code {np.round(result.latent_code, 4).tolist()}; return over "
-          f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}")
+    print(
+        f"solution: latent code {np.round(result.latent_code, 4).tolist()}; return over "
+        f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}"
+    )
     print(f"learning curve, solution and summary in {result.out}/")
     return 0
 
@@ -133,9 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--keep", type=float, default=0.9, help="fraction of the most novel policies kept")
     pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
     pre.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="training epochs (default 50, the paper's)")
-    pre.add_argument("--lr", type=float, default=None,
-                     help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
-                          "1e-3 for hopper and halfcheetah)")
+    pre.add_argument(
+        "--lr",
+        type=float,
+        default=None,
+        help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
+        "1e-3 for hopper and halfcheetah)",
+    )
     pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)
@@ -149,8 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("decoder", help="a pretrain output folder, or a decoder.json/decoder.safetensors path")
     ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder)")
-    ev.add_argument("--box", choices=("minmax", "tukey", "iqr"), default="minmax",
-                    help="latent box reading: range, Tukey fences or [Q1, Q3] of the training codes")
+    ev.add_argument(
+        "--box",
+        choices=("minmax", "tukey", "iqr"),
+        default="minmax",
+        help="latent box reading: range, Tukey fences or [Q1, Q3] of the training codes",
+    )
     ev.add_argument("--seed", type=int, default=0, help="episode seed")
     ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")

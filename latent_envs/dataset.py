@@ -69,7 +69,7 @@ class PolicyDataset:
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "PolicyDataset":
+    def load(cls, path: str | os.PathLike) -> PolicyDataset:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import copy
 import json
 import os
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -58,7 +59,9 @@ class Decoder:
         self.family: MLPPolicyFamily = policy_family(card["family"], card["size"])
         self.latent_dim = int(network[0].in_features)
         if network[-1].out_features != self.family.num_params:
-            raise ValueError(f"decoder outputs {network[-1].out_features} parameters; {self.family!r} has {self.family.num_params}")
+            raise ValueError(
+                f"decoder outputs {network[-1].out_features} parameters; {self.family!r} has {self.family.num_params}"
+            )
 
     def __repr__(self) -> str:
         return f"Decoder({self.card['family']}-{self.card['size']}, k={self.latent_dim}, P={self.family.num_params})"
@@ -86,7 +89,9 @@ class Decoder:
         single = codes.ndim == 1
         codes = codes.unsqueeze(0) if single else codes
         if codes.ndim != 2 or codes.shape[1] != self.latent_dim:
-            raise ValueError(f"latent codes must have shape (n, {self.latent_dim}) or ({self.latent_dim},), got {tuple(np.shape(z))}")
+            raise ValueError(
+                f"latent codes must have shape (n, {self.latent_dim}) or ({self.latent_dim},), got {tuple(np.shape(z))}"
+            )
         if not torch.isfinite(codes).all():
             raise ValueError("latent codes contain NaN or inf")
         with torch.no_grad():  # in float64, so that a code decodes the same alone or in any batch
@@ -109,8 +114,11 @@ class Decoder:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         tensors = {f"network.{k}": v.to(dtype).contiguous() for k, v in self.network.state_dict().items()}
-        tensors.update(mean=self.mean.to(dtype).contiguous(), std=self.std.to(dtype).contiguous(),
-                       codes_quantiles=self.codes_quantiles.contiguous())
+        tensors.update(
+            mean=self.mean.to(dtype).contiguous(),
+            std=self.std.to(dtype).contiguous(),
+            codes_quantiles=self.codes_quantiles.contiguous(),
+        )
         atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
         return self._write_card(folder, _STORAGE[dtype])
 
@@ -121,14 +129,21 @@ class Decoder:
         return self._write_card(Path(folder), self.card.get("storage", _STORAGE[torch.float32]))
 
     def _write_card(self, folder: Path, storage: str) -> Path:
-        card = {"format": FORMAT, **self.card, "latent_dim": self.latent_dim, "num_params": self.family.num_params,
-                "storage": storage}
-        atomic_write(folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n"))
+        card = {
+            "format": FORMAT,
+            **self.card,
+            "latent_dim": self.latent_dim,
+            "num_params": self.family.num_params,
+            "storage": storage,
+        }
+        atomic_write(
+            folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n")
+        )
         self.card = {k: v for k, v in card.items() if k != "format"}
         return folder
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Decoder":
+    def load(cls, path: str | os.PathLike) -> Decoder:
         """Load from a folder holding the two files (e.g. ``pretrain``'s output) or either file."""
         path = Path(path)
         if not path.exists():
@@ -150,9 +165,12 @@ class Decoder:
         if missing:
             raise ValueError(f"{card_file}: card lacks {', '.join(missing)}")
         if not all(isinstance(card[k], str) for k in ("family", "size")) or not all(
-                isinstance(card[k], int) and not isinstance(card[k], bool) and card[k] >= 1
-                for k in ("latent_dim", "num_params")):
-            raise ValueError(f"{card_file}: family and size must be strings, latent_dim and num_params positive integers")
+            isinstance(card[k], int) and not isinstance(card[k], bool) and card[k] >= 1
+            for k in ("latent_dim", "num_params")
+        ):
+            raise ValueError(
+                f"{card_file}: family and size must be strings, latent_dim and num_params positive integers"
+            )
         try:
             tensors = load_file(weights)
         except (SafetensorError, OSError, ValueError) as error:
@@ -206,7 +224,9 @@ def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
         bundled = resources.files(_BUNDLE).joinpath(decoder)
         if not bundled.joinpath(CARD).is_file():
-            raise ValueError(f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path")
+            raise ValueError(
+                f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path"
+            )
         with resources.as_file(bundled) as folder:
             return Decoder.load(folder)
     return Decoder.load(decoder)

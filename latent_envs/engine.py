@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -142,15 +142,21 @@ def evaluate(
     family = compiled[0].spec.family
     spec = load_family(family)
     if not hasattr(policies, "shape") or len(policies.shape) != 2:
-        raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {getattr(policies, 'shape', None)}")
+        shape = getattr(policies, "shape", None)
+        raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {shape}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
     policy_fam.check(policies)
     per_policy = np.ndim(seed) > 0
     base = np.asarray(seed) if per_policy else None
     if per_policy and (base.shape != (policies.shape[0],) or base.dtype.kind not in "iu" or (base < 0).any()):
-        raise ValueError(f"seed must be a non-negative integer or {policies.shape[0]} of them (one per policy), got {seed!r}")
-    for name, value, low in (("episodes", episodes, 1), ("seed", 0 if per_policy else seed, 0),
-                             ("chunk_size", chunk_size or 1, 1)):
+        raise ValueError(
+            f"seed must be a non-negative integer or {policies.shape[0]} of them (one per policy), got {seed!r}"
+        )
+    for name, value, low in (
+        ("episodes", episodes, 1),
+        ("seed", 0 if per_policy else seed, 0),
+        ("chunk_size", chunk_size or 1, 1),
+    ):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             kind = "a positive" if low else "a non-negative"
             raise ValueError(f"{name} must be {kind} integer, got {value!r}")
@@ -165,11 +171,27 @@ def evaluate(
     starts = np.arange(episodes) + (base[:, None] if per_policy else seed + episodes * np.arange(n_policies)[:, None])
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
-    with tqdm(total=total, unit="episode", desc=f"evaluate {family}", leave=False,
-              disable=(not progress) if progress is not None else None) as bar:
+    with tqdm(
+        total=total,
+        unit="episode",
+        desc=f"evaluate {family}",
+        leave=False,
+        disable=(not progress) if progress is not None else None,
+    ) as bar:
         sim = make_simulator(family, capacity, threads)
         with _torch_threads(sim.torch_threads or torch.get_num_threads()):
-            _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, spec.max_episode_steps, returns, lengths, bar.update)
+            _run(
+                sim,
+                policy_fam,
+                source,
+                episodes,
+                starts.ravel(),
+                compiled,
+                spec.max_episode_steps,
+                returns,
+                lengths,
+                bar.update,
+            )
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),

@@ -51,7 +51,8 @@ them all), keyed by task id.
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -153,7 +154,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         problem = self._problem
         code, clipped = problem.codes(action, ())
-        seed = int(self._pending_seed if self._pending_seed is not None else self.np_random.integers(_SEED_RANGE - self.episodes))
+        seed = self._pending_seed
+        seed = int(self.np_random.integers(_SEED_RANGE - self.episodes) if seed is None else seed)
         self._pending_seed = None
         net = self.decoder.family.to_module(self.decoder.decode(code))
         returns = {t.spec.id: np.zeros(self.episodes) for t in problem.tasks}
@@ -173,9 +175,14 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                     for task in problem.tasks:
                         returns[task.spec.id][j] += task.score(features)[0][0]
                 done = terminated or truncated
-        info = {"latent_code": code, "clipped": bool(clipped), "episode_seed": seed,
-                "episode_returns": own, "episode_lengths": lengths,
-                "task_returns": {t: float(r.mean()) for t, r in returns.items()}}
+        info = {
+            "latent_code": code,
+            "clipped": bool(clipped),
+            "episode_seed": seed,
+            "episode_returns": own,
+            "episode_lengths": lengths,
+            "task_returns": {t: float(r.mean()) for t, r in returns.items()},
+        }
         return _OBS.copy(), float(own.mean()), True, False, info
 
     def close(self) -> None:
@@ -198,8 +205,9 @@ class LatentVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1,
-                 normalize_action: bool = True):
+    def __init__(
+        self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True
+    ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(env, str):
@@ -207,8 +215,9 @@ class LatentVectorEnv(VectorEnv):
         spec = find_task(env)
         task = Task.from_id(spec.id)
         single = gym.make(spec.env_id)  # for its spaces
-        self._problem = _LatentProblem(task, decoder, episodes, normalize_action, single.observation_space,
-                                       single.action_space, spec.env_id)
+        self._problem = _LatentProblem(
+            task, decoder, episodes, normalize_action, single.observation_space, single.action_space, spec.env_id
+        )
         single.close()
         self.decoder = self._problem.decoder
         self.episodes = self._problem.episodes
@@ -226,8 +235,9 @@ class LatentVectorEnv(VectorEnv):
         """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
         return self._problem.codes(action)[0]
 
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
         if seed is None or isinstance(seed, (int, np.integer)):  # Gymnasium's rule: sub-env i gets seed + i
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         else:
@@ -243,18 +253,34 @@ class LatentVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         problem = self._problem
         codes, clipped = problem.codes(actions, (self.num_envs,))
-        seeds = np.array([p if p is not None else rng.integers(_SEED_RANGE - self.episodes)
-                          for p, rng in zip(self._pending, self._rngs)], dtype=np.int64)
+        seeds = np.array(
+            [
+                p if p is not None else rng.integers(_SEED_RANGE - self.episodes)
+                for p, rng in zip(self._pending, self._rngs, strict=False)
+            ],
+            dtype=np.int64,
+        )
         self._pending = [None] * self.num_envs
-        result = evaluate([t.spec.id for t in problem.tasks], self.decoder.decode(codes), policy=self.decoder.family,
-                          episodes=self.episodes, seed=seeds, progress=False)
+        result = evaluate(
+            [t.spec.id for t in problem.tasks],
+            self.decoder.decode(codes),
+            policy=self.decoder.family,
+            episodes=self.episodes,
+            seed=seeds,
+            progress=False,
+        )
         own = result.returns[problem.task.spec.id]
         lengths = result.lengths[problem.task.spec.id]
         obs = np.zeros((self.num_envs, 1), dtype=np.float32)
         infos: dict[str, Any] = {}
         for i in range(self.num_envs):
-            info = {"latent_code": codes[i], "clipped": bool(clipped[i]), "episode_seed": int(seeds[i]),
-                    "episode_returns": own[i].copy(), "episode_lengths": lengths[i].copy(),
-                    "task_returns": {t: float(result.returns[t][i].mean()) for t in result.tasks}}
+            info = {
+                "latent_code": codes[i],
+                "clipped": bool(clipped[i]),
+                "episode_seed": int(seeds[i]),
+                "episode_returns": own[i].copy(),
+                "episode_lengths": lengths[i].copy(),
+                "task_returns": {t: float(result.returns[t][i].mean()) for t in result.tasks},
+            }
             infos = self._add_info(infos, {"final_obs": _OBS.copy(), "final_info": info}, i)
         return (obs, own.mean(axis=1), np.ones(self.num_envs, dtype=bool), np.zeros(self.num_envs, dtype=bool), infos)

@@ -10,9 +10,10 @@ dataset bounds averaged over their seeds.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ def latent_grid(decoder: Decoder, box: str = DEFAULT_BOX, seed: int = 0) -> np.n
     low, high = decoder.latent_box(box)
     k = decoder.latent_dim
     if k in GRID_POINTS:
-        axes = [np.linspace(lo, hi, GRID_POINTS[k]) for lo, hi in zip(low, high)]
+        axes = [np.linspace(lo, hi, GRID_POINTS[k]) for lo, hi in zip(low, high, strict=False)]
         return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
     return np.random.default_rng(seed).uniform(low, high, size=(RANDOM_CODES, k))
 
@@ -158,7 +159,7 @@ def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: 
             coords = [result.codes[:, i] for i in range(3 if k == 3 else 2)]
             points = ax.scatter(*coords, c=returns, cmap="viridis", s=4)
             fig.colorbar(points, label="return")
-            for axis, name in zip("xyz", ("z1", "z2", "z3")):
+            for axis, name in zip("xyz", ("z1", "z2", "z3"), strict=False):
                 if hasattr(ax, f"set_{axis}label") and (axis != "z" or k == 3):
                     getattr(ax, f"set_{axis}label")(name)
         ax.set_title(f"{title} {task}".strip(), fontsize=9)

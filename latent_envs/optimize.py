@@ -21,9 +21,10 @@ import csv
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -133,7 +134,8 @@ def optimize(
         curve.append({"generation": g + 1, "env_steps": used, "best": float(np.max(rewards)),
                       "mean": float(np.mean(rewards)), "solution_return": current})
         bar.update()
-        bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}", steps=used)
+        bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}",
+                        steps=used)
 
     start = time.perf_counter()
     try:
@@ -170,9 +172,16 @@ def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, se
 def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
     cma = _require("cma", "cma")
     space = envs.single_action_space
-    es = cma.CMAEvolutionStrategy(np.zeros(space.shape), settings["std_init"], {
-        "popsize": envs.num_envs, "seed": seed + 1,  # cma reads seed 0 as "random"
-        "bounds": [list(space.low), list(space.high)], "verbose": -9})
+    es = cma.CMAEvolutionStrategy(
+        np.zeros(space.shape),
+        settings["std_init"],
+        {
+            "popsize": envs.num_envs,
+            "seed": seed + 1,  # cma reads seed 0 as "random"
+            "bounds": [list(space.low), list(space.high)],
+            "verbose": -9,
+        },
+    )
     envs.reset(seed=seed)
     for _ in range(generations):
         candidates = np.asarray(es.ask())
@@ -189,11 +198,20 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     popsize = envs.num_envs
     env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action)
     if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
-        model = sb3.PPO("MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3,
-                        seed=seed, verbose=0)
+        model = sb3.PPO(
+            "MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3, seed=seed, verbose=0
+        )
     else:
-        model = sb3.SAC("MlpPolicy", env, learning_starts=2 * popsize, batch_size=32, gamma=0.0, learning_rate=1e-3,
-                        seed=seed, verbose=0)
+        model = sb3.SAC(
+            "MlpPolicy",
+            env,
+            learning_starts=2 * popsize,
+            batch_size=32,
+            gamma=0.0,
+            learning_rate=1e-3,
+            seed=seed,
+            verbose=0,
+        )
     obs0 = np.zeros((1,) + env.observation_space.shape, dtype=np.float32)
 
     class Recorder(BaseCallback):
@@ -240,14 +258,25 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
 
     def write_npz(tmp: str) -> None:
         with open(tmp, "wb") as f:
-            np.savez(f, latent_code=result.latent_code, action=result.action, params=params,
-                     env_id=result.env_id, decoder=result.decoder)
+            np.savez(
+                f,
+                latent_code=result.latent_code,
+                action=result.action,
+                params=params,
+                env_id=result.env_id,
+                decoder=result.decoder,
+            )
 
     atomic_write(out / "solution.npz", write_npz)
     summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns")}
-    summary.update(latent_code=result.latent_code.tolist(), action=result.action.tolist(),
-                   final_return_mean=result.final_return, final_return_std=float(result.final_returns.std()),
-                   final_episodes=len(result.final_returns), seconds=round(seconds, 2))
+    summary.update(
+        latent_code=result.latent_code.tolist(),
+        action=result.action.tolist(),
+        final_return_mean=result.final_return,
+        final_return_std=float(result.final_returns.std()),
+        final_episodes=len(result.final_returns),
+        seconds=round(seconds, 2),
+    )
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
     plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}")
 

@@ -9,16 +9,16 @@ applies ELU hidden layers and a tanh output::
 
 The flat vector holds, layer after layer, ``W_l`` (``in x out``, row-major: ``h_l = h_{l-1} W_l
 + b_l``, the layout of a JAX/Flax ``Dense`` kernel, the transpose of ``nn.Linear.weight``) then
-``b_l``; :meth:`MLPPolicyFamily.to_module` wraps one in a ``torch.nn.Module``. Sizes come from the catalogue: Mountain Car gives 17 (Small, ``[4]``),
-1,185 (Medium, ``[32, 32]``) and 121,801 (Large, ``[400, 300]``) parameters; Reacher Medium
-(``[64, 64]``) 4,738.
+``b_l``; :meth:`MLPPolicyFamily.to_module` wraps one in a ``torch.nn.Module``. Sizes come from the
+catalogue: Mountain Car gives 17 (Small, ``[4]``), 1,185 (Medium, ``[32, 32]``) and 121,801 (Large,
+``[400, 300]``) parameters; Reacher Medium (``[64, 64]``) 4,738.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -53,7 +53,7 @@ class MLPPolicyFamily:
         self.observation_dim = spec.observation_dim
         self.action_dim = _action_dim(env_family)
         widths = (self.observation_dim, *self.hidden, self.action_dim)
-        self.layer_shapes: tuple[tuple[int, int], ...] = tuple(zip(widths[:-1], widths[1:]))  # (in, out)
+        self.layer_shapes: tuple[tuple[int, int], ...] = tuple(zip(widths[:-1], widths[1:], strict=False))  # (in, out)
         self.num_params = sum(i * o + o for i, o in self.layer_shapes)
         low = torch.tensor(spec.observation_low, dtype=torch.float32)
         high = torch.tensor(spec.observation_high, dtype=torch.float32)
@@ -85,9 +85,7 @@ class MLPPolicyFamily:
         """Raise ``ValueError`` unless ``params`` is a finite ``(N, P)`` array of this family."""
         shape = tuple(params.shape)
         if len(shape) != 2 or shape[1] != self.num_params:
-            raise ValueError(
-                f"{name} must have shape (N, {self.num_params}) for {self!r}, got {shape}"
-            )
+            raise ValueError(f"{name} must have shape (N, {self.num_params}) for {self!r}, got {shape}")
         array = params.detach().cpu().numpy() if isinstance(params, torch.Tensor) else params
         for start in range(0, shape[0], 4096):
             block = np.asarray(array[start : start + 4096])
@@ -118,7 +116,9 @@ class MLPPolicyFamily:
         whatever batch it is evaluated in (tested for Small and Medium policies).
         """
         if torch.is_grad_enabled() and layers[0][0].requires_grad:
-            raise ValueError("forward() computes in place, without gradients: use actions(params, obs) to differentiate")
+            raise ValueError(
+                "forward() computes in place, without gradients: use actions(params, obs) to differentiate"
+            )
         return _propagate(layers, self.standardize(obs))
 
     def actions(self, params: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
@@ -132,13 +132,15 @@ class MLPPolicyFamily:
             ``(N, M, A)`` actions in ``[-1, 1]``.
         """
         if obs.shape[-1] != self.observation_dim or obs.ndim not in (2, 3):
-            raise ValueError(f"obs must be (M, {self.observation_dim}) or (N, M, {self.observation_dim}), got {tuple(obs.shape)}")
+            raise ValueError(
+                f"obs must be (M, {self.observation_dim}) or (N, M, {self.observation_dim}), got {tuple(obs.shape)}"
+            )
         x = self.standardize(obs)
         if torch.is_grad_enabled() and (params.requires_grad or x.requires_grad):
             return _MLPActions.apply(self, params, x)
         return _propagate(self.layers(params), x)
 
-    def to_module(self, params: np.ndarray | torch.Tensor) -> "PolicyModule":
+    def to_module(self, params: np.ndarray | torch.Tensor) -> PolicyModule:
         """One policy ``(P,)`` as a ``torch.nn.Module`` that runs this family's forward."""
         return PolicyModule(self, params)
 
@@ -218,11 +220,11 @@ class _MLPActions(torch.autograd.Function):
         layers, grad = ctx.family.layers(params), torch.empty_like(params)
         inputs, slopes = [x, *saved[1::2]], saved[0::2]
         dz = torch.addcmul(grad_actions, grad_actions, actions.square(), value=-1)
-        for l, ((w, _), (dw, db)) in reversed(list(enumerate(zip(layers, ctx.family.layers(grad))))):
-            dw.copy_(torch.matmul(inputs[l].mT, dz))
+        for i, ((w, _), (dw, db)) in reversed(list(enumerate(zip(layers, ctx.family.layers(grad), strict=True)))):
+            dw.copy_(torch.matmul(inputs[i].mT, dz))
             db.copy_(dz.sum(-2))
-            if l:
-                dz = torch.matmul(dz, w.mT).mul_(slopes[l - 1])
+            if i:
+                dz = torch.matmul(dz, w.mT).mul_(slopes[i - 1])
         dx = torch.matmul(dz, layers[0][0].mT).sum_to_size(x.shape) if ctx.needs_input_grad[2] else None
         return None, grad, dx
 

@@ -69,7 +69,9 @@ def _decoder(result: TrainResult, dataset: PolicyDataset, state: dict[str, torch
     model.load_state_dict(state)
     with torch.no_grad():
         codes = model.encode(torch.from_numpy(dataset.params(result.train_rows)))
-        quantiles = torch.quantile(codes.double(), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float64), dim=0)
+        quantiles = torch.quantile(
+            codes.double(), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float64), dim=0
+        )
     history = result.history
     epoch = min(range(len(history)), key=lambda i: history[i]["holdout"]) if best else len(history) - 1
     card = {

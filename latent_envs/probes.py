@@ -26,7 +26,7 @@ def probe_states(family: str, count: int = PROBE_COUNT, seed: int = PROBE_SEED) 
     low, high = spec.observation_low, spec.observation_high
     if family == "mountaincar":
         side = int(np.ceil(np.sqrt(count)))
-        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high)]
+        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high, strict=False)]
         states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(low))
     else:
         states = np.random.default_rng(seed).uniform(low, high, size=(count, len(low)))

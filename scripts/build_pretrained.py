@@ -77,33 +77,36 @@ SPECS = (
 
 
 def _dataset_scores(spec: Spec, dataset: PolicyDataset) -> dict[str, np.ndarray]:
-    return dataset_returns(dataset, seed=0, cache=RUNS / f"returns-{spec.family}-{spec.size}-n{spec.n}-seed{spec.seed}.npz")
+    return dataset_returns(
+        dataset, seed=0, cache=RUNS / f"returns-{spec.family}-{spec.size}-n{spec.n}-seed{spec.seed}.npz"
+    )
 
 
 def _markdown(spec: Spec, card: dict) -> str:
     rec = card["recovery"]
-    rows = "\n".join(f"| `{task}` | {lb:.2f} | {ub:.2f} | {ubl:.2f} | {r:.2f} |"
-                     for task, (lb, ub, ubl, r) in rec["bounds"].items())
+    rows = "\n".join(
+        f"| `{task}` | {lb:.2f} | {ub:.2f} | {ubl:.2f} | {r:.2f} |" for task, (lb, ub, ubl, r) in rec["bounds"].items()
+    )
     return f"""# {spec.name}
 
-A {card['latent_dim']}-dimensional latent space of {spec.family} {spec.size} policies
-({card['num_params']:,} parameters), bundled with latent-envs.
+A {card["latent_dim"]}-dimensional latent space of {spec.family} {spec.size} policies
+({card["num_params"]:,} parameters), bundled with latent-envs.
 
 ```python
 decoder = latent_envs.load_decoder("{spec.name}")
 ```
 
-- Made with: `{spec.command}` (last epoch of {card['training']['epochs']}; final train loss
-  {card['losses']['train']:.4g}, hold-out {card['losses']['holdout']:.4g}).
-- Dataset: {card['dataset']['n']:,} random policies (seed {card['dataset']['seed']}), the
-  {card['dataset']['kept']:,} most novel kept ({card['dataset']['k']}-NN novelty).
-- Stored as {card['storage']}; latent box (`{card['latent_box']}` of the training codes):
-  low {np.round(rec['box_low'], 3).tolist()}, high {np.round(rec['box_high'], 3).tolist()}.
+- Made with: `{spec.command}` (last epoch of {card["training"]["epochs"]}; final train loss
+  {card["losses"]["train"]:.4g}, hold-out {card["losses"]["holdout"]:.4g}).
+- Dataset: {card["dataset"]["n"]:,} random policies (seed {card["dataset"]["seed"]}), the
+  {card["dataset"]["kept"]:,} most novel kept ({card["dataset"]["k"]}-NN novelty).
+- Stored as {card["storage"]}; latent box (`{card["latent_box"]}` of the training codes):
+  low {np.round(rec["box_low"], 3).tolist()}, high {np.round(rec["box_high"], 3).tolist()}.
 
 ## Performance recovery (measured on this file)
 
-{rec['codes']:,} decoded policies ({rec['grid']}) and the dataset's policies, one episode each
-(episode seed {rec['episode_seed']}); recovery = (ub_L - lb_D) / (ub_D - lb_D).
+{rec["codes"]:,} decoded policies ({rec["grid"]}) and the dataset's policies, one episode each
+(episode seed {rec["episode_seed"]}); recovery = (ub_L - lb_D) / (ub_D - lb_D).
 
 | task | lb_D | ub_D | ub_L | recovery |
 |---|---:|---:|---:|---:|
@@ -119,9 +122,16 @@ def build(spec: Spec, force: bool = False) -> None:
         return
     run = RUNS / spec.name
     run.mkdir(parents=True, exist_ok=True)
-    sibling = next((RUNS / s.name / "dataset.npz" for s in SPECS
-                    if (s.family, s.size, s.n, s.seed) == (spec.family, spec.size, spec.n, spec.seed)
-                    and s != spec and (RUNS / s.name / "dataset.npz").exists()), None)
+    sibling = next(
+        (
+            RUNS / s.name / "dataset.npz"
+            for s in SPECS
+            if (s.family, s.size, s.n, s.seed) == (spec.family, spec.size, spec.n, spec.seed)
+            and s != spec
+            and (RUNS / s.name / "dataset.npz").exists()
+        ),
+        None,
+    )
     if sibling is not None and not (run / "dataset.npz").exists():
         shutil.copy(sibling, run / "dataset.npz")
     start = time.perf_counter()
@@ -143,8 +153,10 @@ def build(spec: Spec, force: bool = False) -> None:
 
 def table() -> str:
     """A markdown table of the finished bundled decoders and their recovery per task."""
-    lines = ["| name | P | k | dataset | size | recovery per task (measured on the shipped file) |",
-             "|---|---:|---:|---:|---:|---|"]
+    lines = [
+        "| name | P | k | dataset | size | recovery per task (measured on the shipped file) |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
     for spec in sorted(SPECS, key=lambda s: (s.family, s.size, s.latent_dim)):
         card_path = OUT / spec.name / "decoder.json"
         if not card_path.exists():
@@ -152,13 +164,19 @@ def table() -> str:
             continue
         card = json.loads(card_path.read_text())
         if "recovery" not in card:
-            lines.append(f"| `{spec.name}` | {card['num_params']:,} | {spec.latent_dim} | {spec.n:,} | | being measured |")
+            lines.append(
+                f"| `{spec.name}` | {card['num_params']:,} | {spec.latent_dim} | {spec.n:,} | | being measured |"
+            )
             continue
         size = (OUT / spec.name / "decoder.safetensors").stat().st_size
-        rec = ", ".join(f"{t.removeprefix(_title(spec.family)).removesuffix('-v0').lower()} {r:.2f}"
-                        for t, r in card["recovery"]["tasks"].items())
-        lines.append(f"| `{spec.name}` | {card['num_params']:,} | {card['latent_dim']} | {card['dataset']['n']:,} | "
-                     f"{_bytes(size)}{' (float16)' if card['storage'] == 'float16' else ''} | {rec} |")
+        rec = ", ".join(
+            f"{t.removeprefix(_title(spec.family)).removesuffix('-v0').lower()} {r:.2f}"
+            for t, r in card["recovery"]["tasks"].items()
+        )
+        lines.append(
+            f"| `{spec.name}` | {card['num_params']:,} | {card['latent_dim']} | {card['dataset']['n']:,} | "
+            f"{_bytes(size)}{' (float16)' if card['storage'] == 'float16' else ''} | {rec} |"
+        )
     return "\n".join(lines)
 
 
@@ -167,7 +185,9 @@ def _bytes(size: int) -> str:
 
 
 def _title(family: str) -> str:
-    return {"mountaincar": "MountainCar", "reacher": "Reacher", "hopper": "Hopper", "halfcheetah": "HalfCheetah"}[family]
+    return {"mountaincar": "MountainCar", "reacher": "Reacher", "hopper": "Hopper", "halfcheetah": "HalfCheetah"}[
+        family
+    ]
 
 
 def main() -> None:

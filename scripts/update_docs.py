@@ -17,7 +17,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"(<!-- (?P<name>[\w-]+) table: (?P<command>.+?) -->\n)(?P<body>.*?)(<!-- /(?P=name) table -->)", re.S)
+BLOCK = re.compile(
+    r"(<!-- (?P<name>[\w-]+) table: (?P<command>.+?) -->\n)(?P<body>.*?)(<!-- /(?P=name) table -->)", re.S
+)
 
 
 def render(command: str) -> str:
@@ -35,11 +37,13 @@ def main() -> None:
     outputs: dict[str, str] = {}
     for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "pretrained" / "README.md"]:
         text = path.read_text()
+
         def fill(m: re.Match) -> str:
             command = m["command"]
             if command not in outputs:
                 outputs[command] = render(command)
             return f"{m[1]}{outputs[command]}\n{m[5]}"
+
         new = BLOCK.sub(fill, text)
         if new != text:
             path.write_text(new)

@@ -18,5 +18,7 @@ def test_errors_are_reported_not_raised(capsys):
 
 
 def test_console_script_help_lists_the_commands():
-    out = subprocess.run([sys.executable, "-m", "latent_envs.cli", "--help"], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "latent_envs.cli", "--help"], capture_output=True, text=True, check=True
+    ).stdout
     assert "random" in out and "tasks" in out

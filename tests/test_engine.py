@@ -102,9 +102,13 @@ def test_per_policy_seeds_start_episode_j_of_policy_i_at_seed_i_plus_j(medium_po
     policies = medium_policies["mountaincar"][:3]
     shared = latent_envs.evaluate("MountainCarStandard-v0", policies, episodes=2, seed=10)
     per_policy = latent_envs.evaluate("MountainCarStandard-v0", policies, episodes=2, seed=[10, 12, 14])
-    np.testing.assert_array_equal(per_policy.returns["MountainCarStandard-v0"], shared.returns["MountainCarStandard-v0"])
+    np.testing.assert_array_equal(
+        per_policy.returns["MountainCarStandard-v0"], shared.returns["MountainCarStandard-v0"]
+    )
     alone = latent_envs.evaluate("MountainCarStandard-v0", policies[2:], episodes=2, seed=14)
-    np.testing.assert_array_equal(alone.returns["MountainCarStandard-v0"][0], per_policy.returns["MountainCarStandard-v0"][2])
+    np.testing.assert_array_equal(
+        alone.returns["MountainCarStandard-v0"][0], per_policy.returns["MountainCarStandard-v0"][2]
+    )
     for bad in ([1, 2], [1, -2, 3], [1.5, 2, 3]):
         with pytest.raises(ValueError, match="one per policy"):
             latent_envs.evaluate("MountainCarStandard-v0", policies, seed=bad)

@@ -84,7 +84,7 @@ def test_simulator_equals_gymnasium_env_step_for_step(family):
     slots = np.array([0, 2, 3, 6, 7])  # not all slots: exercises the indexed path
     sim.start(slots, seeds)
     envs = [[gym.make(t.spec.env_id).unwrapped for t in tasks] for _ in range(n)]
-    for row, seed in zip(envs, seeds):
+    for row, seed in zip(envs, seeds, strict=False):
         for env in row:
             env.reset(seed=int(seed))
     rng = np.random.default_rng(0)
@@ -95,7 +95,7 @@ def test_simulator_equals_gymnasium_env_step_for_step(family):
         actions = rng.uniform(-1, 1, (idx.size, envs[0][0].action_space.shape[0])).astype(np.float32)
         features = sim.step(slots[idx], actions)
         for k, i in enumerate(idx):
-            for j, (task, env) in enumerate(zip(tasks, envs[i])):
+            for _j, (task, env) in enumerate(zip(tasks, envs[i], strict=False)):
                 assert np.array_equal(obs[k], env._get_obs() if family != "mountaincar" else env._obs())
                 o, r, term, trunc, info = env.step(actions[k])
                 done = task.terminated(features)[k]

@@ -142,5 +142,6 @@ def test_the_same_pgpe_searches_raw_policy_weights():
     for g in range(2):
         weights = es.ask().astype(np.float32)
         assert weights.shape == (4, family.num_params)
-        es.tell(latent_envs.evaluate("MountainCarStandard-v0", weights, seed=g * 4).returns["MountainCarStandard-v0"][:, 0])
+        result = latent_envs.evaluate("MountainCarStandard-v0", weights, seed=g * 4)
+        es.tell(result.returns["MountainCarStandard-v0"][:, 0])
     assert es.generation == 2 and np.isfinite(es.center).all()

@@ -108,7 +108,9 @@ def test_forward_refuses_parameters_that_need_gradients():
     with pytest.raises(ValueError, match="use actions"):
         fam.forward(fam.layers(params), torch.zeros(2, 1, 2))
     with torch.no_grad():
-        assert torch.equal(fam.forward(fam.layers(params), torch.zeros(2, 1, 2)), fam.actions(params, torch.zeros(2, 1, 2)))
+        assert torch.equal(
+            fam.forward(fam.layers(params), torch.zeros(2, 1, 2)), fam.actions(params, torch.zeros(2, 1, 2))
+        )
 
 
 def test_actions_with_gradients_are_the_actions_without():

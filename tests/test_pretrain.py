@@ -28,7 +28,14 @@ from latent_envs.catalogue import load_family
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
 from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
-from latent_envs.latent_space import LatentEvaluation, dataset_returns, evaluate_latent, latent_grid, plot_landscapes, recovery
+from latent_envs.latent_space import (
+    LatentEvaluation,
+    dataset_returns,
+    evaluate_latent,
+    latent_grid,
+    plot_landscapes,
+    recovery,
+)
 from latent_envs.novelty import knn, novelty
 from latent_envs.pretrain import pretrain
 from latent_envs.probes import action_signatures, probe_states
@@ -154,9 +161,11 @@ def test_action_signatures_are_the_flattened_actions(family, size):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
     # row i, column j * A + a is action a of policy i on state j
     a = fam.action_dim
-    np.testing.assert_allclose(got[4, 7 * a : 8 * a],
-                               fam.actions(torch.from_numpy(params[4:5]), torch.from_numpy(np.array(states[7:8])))[0, 0].numpy(),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        got[4, 7 * a : 8 * a],
+        fam.actions(torch.from_numpy(params[4:5]), torch.from_numpy(np.array(states[7:8])))[0, 0].numpy(),
+        atol=1e-6,
+    )
 
 
 # -- 2. novelty kNN ---------------------------------------------------------------------------------
@@ -210,8 +219,11 @@ def test_generate_dataset_keeps_the_most_novel(small_dataset):
     assert ds.novelty[ds.indices].min() >= ds.novelty[dropped].max()
     # the stored scores are the brute-force novelty of the generated policies
     fam = policy_family("mountaincar", "small")
-    signatures = fam.actions(torch.from_numpy(fam.init(0, range(300))),
-                             torch.from_numpy(np.array(probe_states("mountaincar")))).reshape(300, -1).numpy()
+    signatures = (
+        fam.actions(torch.from_numpy(fam.init(0, range(300))), torch.from_numpy(np.array(probe_states("mountaincar"))))
+        .reshape(300, -1)
+        .numpy()
+    )
     np.testing.assert_allclose(ds.novelty, brute_knn(signatures, 15)[0].mean(1), rtol=1e-5, atol=1e-6)
 
 
@@ -280,14 +292,17 @@ def test_chunked_behaviour_loss_equals_the_whole_batch_loss_and_gradient():
     model.zero_grad()
     value = behaviour_loss_backward(fam, model(theta), target, states)
     assert value == pytest.approx(whole.item(), rel=1e-6)
-    for p, g in zip(model.parameters(), expected):
+    for p, g in zip(model.parameters(), expected, strict=False):
         torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-7)
 
 
 def test_autoencoder_architecture():
     p, k = 1185, 3
     model = BehaviourAutoencoder(p, k, torch.randn(p), torch.rand(p) + 0.5)
-    linear = lambda seq: [(m.in_features, m.out_features) for m in seq if isinstance(m, nn.Linear)]
+
+    def linear(seq):
+        return [(m.in_features, m.out_features) for m in seq if isinstance(m, nn.Linear)]
+
     assert linear(model.encoder) == [(p, 25), (25, 10), (10, k)]
     assert linear(model.decoder) == [(k, 10), (10, 25), (25, p)]
     assert isinstance(model.encoder[1], nn.ELU) and isinstance(model.decoder[1], nn.ELU)
@@ -339,7 +354,9 @@ def test_training_resumes_to_the_same_model(small_dataset, tmp_path):
 
 @pytest.mark.parametrize("family", ["mountaincar", "hopper"])
 def test_learning_rate_defaults_to_the_family_catalogue_rate(small_dataset, family):
-    dataset = small_dataset if family == "mountaincar" else generate_dataset(family, "small", n=40, seed=0, progress=False)
+    dataset = (
+        small_dataset if family == "mountaincar" else generate_dataset(family, "small", n=40, seed=0, progress=False)
+    )
     expected = {"mountaincar": 1e-4, "hopper": 1e-3}[family]  # the paper's; Hopper's collapses at 1e-4
     assert load_family(family).autoencoder_lr == expected
     assert train_autoencoder(dataset, TrainConfig(epochs=0), progress=False).config.lr == expected
@@ -468,8 +485,9 @@ def test_pretrain_resumes_and_refuses_other_arguments(pretrained, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(out, folder)
     before = torch.load(folder / "checkpoint.pt", weights_only=False)
-    again = pretrain("mountaincar", "small", n=300, latent_dim=2, seed=0, out=folder,
-                     config=TrainConfig(epochs=2), progress=False)
+    again = pretrain(
+        "mountaincar", "small", n=300, latent_dim=2, seed=0, out=folder, config=TrainConfig(epochs=2), progress=False
+    )
     after = torch.load(folder / "checkpoint.pt", weights_only=False)
     assert len(after["history"]) == len(before["history"]) == 2
     assert after["history"] == before["history"]
@@ -479,11 +497,27 @@ def test_pretrain_resumes_and_refuses_other_arguments(pretrained, tmp_path):
     z = np.random.default_rng(2).standard_normal((10, 2))
     np.testing.assert_array_equal(reloaded.decode(z), decoder.decode(z))
     with pytest.raises(ValueError, match="dataset"):
-        pretrain("mountaincar", "small", n=301, latent_dim=2, seed=0, out=folder,
-                 config=TrainConfig(epochs=2), progress=False)
+        pretrain(
+            "mountaincar",
+            "small",
+            n=301,
+            latent_dim=2,
+            seed=0,
+            out=folder,
+            config=TrainConfig(epochs=2),
+            progress=False,
+        )
     with pytest.raises(ValueError, match="checkpoint"):
-        pretrain("mountaincar", "small", n=300, latent_dim=3, seed=0, out=folder,
-                 config=TrainConfig(epochs=2), progress=False)
+        pretrain(
+            "mountaincar",
+            "small",
+            n=300,
+            latent_dim=3,
+            seed=0,
+            out=folder,
+            config=TrainConfig(epochs=2),
+            progress=False,
+        )
 
 
 # -- 7. latent space ------------------------------------------------------------------------------
@@ -513,8 +547,12 @@ def test_recovery_formula():
     assert recovery(-1.0, 1.0, 3.0) == pytest.approx(-1.0)
     assert np.isnan(recovery(1.0, 3.0, 3.0))
     tasks = ["A", "B"]
-    result = LatentEvaluation(np.zeros((3, 1)), {"A": np.array([1.0, 4.0, 2.0]), "B": np.array([0.0, 0.0, 1.0])},
-                              {"A": np.array([0.0, 8.0]), "B": np.array([2.0, 2.0])}, "minmax")
+    result = LatentEvaluation(
+        np.zeros((3, 1)),
+        {"A": np.array([1.0, 4.0, 2.0]), "B": np.array([0.0, 0.0, 1.0])},
+        {"A": np.array([0.0, 8.0]), "B": np.array([2.0, 2.0])},
+        "minmax",
+    )
     assert result.tasks == tasks
     assert result.bounds() == {"A": (0.0, 8.0, 4.0), "B": (2.0, 2.0, 1.0)}
     rec = result.recovery()
@@ -524,8 +562,9 @@ def test_recovery_formula():
 
 
 def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkeypatch):
-    dataset = PolicyDataset("mountaincar", "small", 0, 12, 0.5, 15, np.arange(0, 12, 2, dtype=np.int64),
-                            np.zeros(12, np.float32))
+    dataset = PolicyDataset(
+        "mountaincar", "small", 0, 12, 0.5, 15, np.arange(0, 12, 2, dtype=np.int64), np.zeros(12, np.float32)
+    )
     cache = tmp_path / "returns.npz"
     first = dataset_returns(dataset, cache=cache)
     assert cache.exists() and sorted(first) == sorted(mountaincar_task_ids())
@@ -540,8 +579,9 @@ def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkey
 
 def test_evaluate_latent_and_plots(tmp_path):
     dec = random_decoder(1, seed=3)
-    dataset = PolicyDataset("mountaincar", "small", 0, 40, 0.5, 15, np.arange(0, 40, 2, dtype=np.int64),
-                            np.zeros(40, np.float32))
+    dataset = PolicyDataset(
+        "mountaincar", "small", 0, 40, 0.5, 15, np.arange(0, 40, 2, dtype=np.int64), np.zeros(40, np.float32)
+    )
     result = evaluate_latent(dec, dataset, progress=False)
     tasks = mountaincar_task_ids()
     assert result.tasks == tasks and result.box == "minmax"
@@ -570,8 +610,12 @@ def test_plot_landscapes_in_more_dimensions(k, tmp_path):
     codes = latent_grid(dec)
     rng = np.random.default_rng(k)
     tasks = mountaincar_task_ids()
-    result = LatentEvaluation(codes, {t: rng.standard_normal(len(codes)) for t in tasks},
-                              {t: rng.standard_normal(10) for t in tasks}, "minmax")
+    result = LatentEvaluation(
+        codes,
+        {t: rng.standard_normal(len(codes)) for t in tasks},
+        {t: rng.standard_normal(10) for t in tasks},
+        "minmax",
+    )
     paths = plot_landscapes(result, tmp_path)
     assert len(paths) == 4
     for p in paths:
@@ -581,8 +625,29 @@ def test_plot_landscapes_in_more_dimensions(k, tmp_path):
 # -- 8. command line ------------------------------------------------------------------------------
 def test_cli_pretrain_then_evaluate(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "200", "--latent-dim", "1",
-                 "--epochs", "1", "--lr", "2e-4", "--out", str(out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "pretrain",
+                "--env",
+                "mountaincar",
+                "--policy",
+                "small",
+                "--n",
+                "200",
+                "--latent-dim",
+                "1",
+                "--epochs",
+                "1",
+                "--lr",
+                "2e-4",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert "saved to" in capsys.readouterr().out
     decoder = Decoder.load(out)
     assert decoder.latent_dim == 1 and decoder.card["epoch"] == 1 and decoder.family.num_params == 17

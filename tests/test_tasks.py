@@ -185,10 +185,7 @@ def test_mountaincar_matches_gymnasium_dynamics():
         assert np.array_equal(oa, ob)
         rng = np.random.default_rng(seed)
         for t in range(999):
-            if t % 2:
-                a = rng.uniform(-2.0, 2.0, 1).astype(np.float32)
-            else:
-                a = np.array([pump(oa)], dtype=np.float32)
+            a = rng.uniform(-2.0, 2.0, 1).astype(np.float32) if t % 2 else np.array([pump(oa)], dtype=np.float32)
             sa, sb = ours.step(a), ref.step(a)
             assert np.array_equal(sa[0], sb[0])
             assert sa[1] == sb[1] and sa[2] == sb[2]
@@ -230,11 +227,11 @@ def test_reacher_shoulder_torque_spins_ccw_or_cw(sign):
     angle = np.arctan2(*tip_geometry(ccw)[0][::-1])
     rewards = {e: [] for e in envs}
     action = np.array([sign, 0.0], dtype=np.float32)
-    for t in range(12):
+    for _t in range(12):
         steps = [e.step(action) for e in envs]
         info = steps[0][4]
         assert steps[1][4] == info and steps[2][4] == info  # same physics in every task
-        for e, s in zip(envs, steps):
+        for e, s in zip(envs, steps, strict=False):
             rewards[e].append(s[1])
         check_tip_features(ccw, info)
         # geometry: the fingertip's polar angle about the base turns the way the torque pushes

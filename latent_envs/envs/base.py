@@ -27,7 +27,7 @@ class Task:
     reward: Reward = field(repr=False)
 
     @classmethod
-    def from_id(cls, task_id: str, family: str | None = None) -> "Task":
+    def from_id(cls, task_id: str, family: str | None = None) -> Task:
         spec = find_task(task_id)
         if family is not None and spec.family != family:
             family_tasks = ", ".join(load_family(family).tasks)

@@ -10,7 +10,8 @@ one ``MjData``, so the two paths agree exactly.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Mapping
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import mujoco
 import mujoco.batch
@@ -110,7 +111,7 @@ class MujocoSimulator(Simulator):
         slots = np.arange(self.capacity)[slots]
         self._batch.reset(ids=slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
         qpos, qvel, data = self._fields["qpos"], self._fields["qvel"], self._env.data
-        for slot, seed in zip(slots, seeds):
+        for slot, seed in zip(slots, seeds, strict=False):
             self._env.reset(seed=int(seed))
             qpos[slot], qvel[slot] = data.qpos, data.qvel
         fresh = self.env_cls.start_memory(qpos[slots], qvel[slots])
