@@ -2,21 +2,27 @@
 
 A task's reward is a catalogue entry such as ``{"kind": "indicator", "feature": "x_velocity",
 "above": 1.0}``; :func:`make_reward` turns it into ``reward(features, terminated) -> (n,)``
-float64. The same function scores a batch of one (the Gymnasium env) and a batch of
-thousands (the engine).
+float64. The same function scores a batch of thousands (the engine) and a single step (the
+Gymnasium env, whose features are numpy scalars): every kind is written with arithmetic
+operators, which numpy applies to arrays and scalars alike, so a single step costs a few
+scalar operations and not a round of array calls.
 
 Kinds:
 
-``goal``       ``bonus * terminated - action_cost * sum(action**2)`` (Gymnasium's Mountain Car).
+``goal``       ``bonus * terminated - action_cost * sum(action**2)`` (Gymnasium's Mountain Car;
+               ``action`` is ``(n,)`` for one action dimension, else ``(n, A)``).
 ``square``     ``feature**2`` where ``feature >= min`` (default: everywhere), else 0.
 ``indicator``  1 where ``feature > above``, ``feature < below`` or ``lo <= feature <= hi``
                (``between: [lo, hi]``), else 0.
 ``feature``    the feature itself (a feature that is already a per-step reward, e.g. a flip count).
+
+Each kind is a small frozen dataclass, so a compiled task pickles and compares by value.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,55 +33,73 @@ Reward = Callable[[Features, np.ndarray], np.ndarray]
 
 def _feature(features: Features, name: str) -> np.ndarray:
     try:
-        return features[name]
+        return np.float64(features[name])
     except KeyError:
         raise KeyError(f"reward needs feature {name!r}; this family measures {sorted(features)}") from None
+
+
+@dataclass(frozen=True)
+class Goal:
+    bonus: float
+    action_cost: float
+
+    def __call__(self, features: Features, terminated: np.ndarray) -> np.ndarray:
+        action = _feature(features, "action")
+        square = action * action
+        return terminated * self.bonus - (square if square.ndim < 2 else square.sum(axis=-1)) * self.action_cost
+
+
+@dataclass(frozen=True)
+class Square:
+    feature: str
+    min: float | None = None
+
+    def __call__(self, features: Features, terminated: np.ndarray) -> np.ndarray:
+        value = _feature(features, self.feature)
+        return value * value if self.min is None else value * value * (value >= self.min)
+
+
+@dataclass(frozen=True)
+class Indicator:
+    feature: str
+    above: float | None = None
+    below: float | None = None
+    between: tuple[float, float] | None = None
+
+    def __call__(self, features: Features, terminated: np.ndarray) -> np.ndarray:
+        value = _feature(features, self.feature)
+        if self.above is not None:
+            return (value > self.above) * 1.0
+        if self.below is not None:
+            return (value < self.below) * 1.0
+        lo, hi = self.between
+        return ((value >= lo) & (value <= hi)) * 1.0
+
+
+@dataclass(frozen=True)
+class Feature:
+    feature: str
+
+    def __call__(self, features: Features, terminated: np.ndarray) -> np.ndarray:
+        return _feature(features, self.feature)
 
 
 def make_reward(spec: Mapping[str, Any]) -> Reward:
     """Build the vectorized reward function a catalogue entry describes."""
     kind = spec.get("kind")
     if kind == "goal":
-        bonus, cost = float(spec["bonus"]), float(spec["action_cost"])
-
-        def goal(features: Features, terminated: np.ndarray) -> np.ndarray:
-            action = _feature(features, "action").astype(np.float64)
-            return np.where(terminated, bonus, 0.0) - np.square(action).sum(axis=-1) * cost
-
-        return goal
+        return Goal(float(spec["bonus"]), float(spec["action_cost"]))
     if kind == "square":
-        name, low = spec["feature"], spec.get("min")
-
-        def square(features: Features, terminated: np.ndarray) -> np.ndarray:
-            value = _feature(features, name).astype(np.float64)
-            out = np.square(value)
-            return out if low is None else np.where(value >= low, out, 0.0)
-
-        return square
+        return Square(spec["feature"], None if spec.get("min") is None else float(spec["min"]))
     if kind == "indicator":
-        name = spec["feature"]
         bounds = [key for key in ("above", "below", "between") if key in spec]
         if len(bounds) != 1:
             raise ValueError(f"indicator reward needs exactly one of above/below/between, got {dict(spec)}")
-        if "above" in spec:
-            above = float(spec["above"])
-            test: Callable[[np.ndarray], np.ndarray] = lambda v: v > above  # noqa: E731
-        elif "below" in spec:
-            below = float(spec["below"])
-            test = lambda v: v < below  # noqa: E731
-        else:
+        if "between" in spec:
             lo, hi = (float(x) for x in spec["between"])
-            test = lambda v: (v >= lo) & (v <= hi)  # noqa: E731
-
-        def indicator(features: Features, terminated: np.ndarray) -> np.ndarray:
-            return test(_feature(features, name)).astype(np.float64)
-
-        return indicator
+            return Indicator(spec["feature"], between=(lo, hi))
+        bound = bounds[0]
+        return Indicator(spec["feature"], **{bound: float(spec[bound])})
     if kind == "feature":
-        name = spec["feature"]
-
-        def feature(features: Features, terminated: np.ndarray) -> np.ndarray:
-            return _feature(features, name).astype(np.float64)
-
-        return feature
+        return Feature(spec["feature"])
     raise ValueError(f"unknown reward kind {kind!r} in {dict(spec)}; known: goal, square, indicator, feature")

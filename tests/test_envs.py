@@ -96,7 +96,7 @@ def test_simulator_equals_gymnasium_env_step_for_step(family):
         features = sim.step(slots[idx], actions)
         for k, i in enumerate(idx):
             for _j, (task, env) in enumerate(zip(tasks, envs[i], strict=False)):
-                assert np.array_equal(obs[k], env._get_obs() if family != "mountaincar" else env._obs())
+                assert np.array_equal(obs[k], env._get_obs() if family != "mountaincar" else np.float32(env.state))
                 o, r, term, trunc, info = env.step(actions[k])
                 done = task.terminated(features)[k]
                 assert r == task.reward(features, task.terminated(features))[k]

@@ -99,7 +99,7 @@ def test_mountaincar_height_reward_thresholded_at_02(seed):
     steps = run_mc("MountainCarHeight-v0", pump, seed)
     below = above = 0
     for _, r, _, _, info in steps:
-        h = mc_height(info["position"])
+        h = mc_height(float(info["position"]))
         assert info["height"] == pytest.approx(h, abs=1e-9)
         if h < 0.2:
             below += 1

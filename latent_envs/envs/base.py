@@ -35,16 +35,24 @@ class Task:
         return cls(spec, make_reward(spec.reward))
 
     def terminated(self, features: Features) -> np.ndarray:
-        """``(n,)`` bool: the episodes this step ends."""
+        """``(n,)`` bool: the episodes this step ends (a scalar for the features of one step)."""
         name = self.spec.terminates_when
         if name is None:
-            return np.zeros(len(next(iter(features.values()))), dtype=bool)
+            return np.zeros(np.shape(next(iter(features.values())))[:1], dtype=bool)
         return features[name]
 
     def score(self, features: Features) -> tuple[np.ndarray, np.ndarray]:
-        """``(reward (n,) float64, terminated (n,) bool)`` of one step."""
+        """``(reward (n,) float64, terminated (n,) bool)`` of one step (scalars for scalar features)."""
         terminated = self.terminated(features)
         return self.reward(features, terminated), terminated
+
+
+def action_error(action: Any, space: Any) -> str:
+    """The message for an action a task env cannot take: wrong shape, or not finite."""
+    shape = np.shape(action)
+    if shape != space.shape:
+        return f"action must have shape {space.shape} (the action space {space}), got shape {shape}: {action!r}"
+    return f"action must be finite, got {action!r}"
 
 
 def info_from(features: Features) -> dict[str, Any]:

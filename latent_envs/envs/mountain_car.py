@@ -1,24 +1,27 @@
 """Mountain Car (continuous) with four behavioural tasks.
 
-The dynamics are Gymnasium's ``MountainCarContinuous-v0`` written once over a batch of cars,
-reproducing its float32/float64 arithmetic so that trajectories are bit-identical to it.
+The Gymnasium env is ``MountainCarContinuous-v0`` itself with a task's reward and termination;
+:func:`dynamics` is its physics over a batch of cars for the engine, reproducing its
+float32/float64 arithmetic so that trajectories are bit-identical (tested step for step).
+:func:`measure` and the rewards are written once for both: arrays for a batch, scalars for one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+from gymnasium.error import ResetNeeded
 
 from ..catalogue import load_family
 from ..rewards import Features
-from .base import Simulator, Slots, Task, info_from
+from .base import Simulator, Slots, Task, action_error
 
 MIN_POSITION, MAX_POSITION, MAX_SPEED, POWER = -1.2, 0.6, 0.07, 0.0015
 FAMILY = "mountaincar"
+_FLOAT32 = np.dtype(np.float32)
 
 
 def initial_position(rng: np.random.Generator) -> float:
@@ -43,28 +46,35 @@ def dynamics(position: np.ndarray, velocity: np.ndarray, action: np.ndarray) -> 
     return position.astype(np.float32), velocity.astype(np.float32)
 
 
-def measure(position: np.ndarray, velocity: np.ndarray, action: np.ndarray, params: dict[str, float]) -> Features:
-    """The features the rewards and terminations of the catalogue read, after a step."""
+def measure(position: np.ndarray, velocity: np.ndarray, action: np.ndarray, params: Mapping[str, float]) -> Features:
+    """The features the rewards and terminations of the catalogue read, after a step.
+
+    ``(n,)`` arrays for a batch of cars, or numpy scalars for one car (the Gymnasium env):
+    only operators and ufuncs, which numpy applies to both alike.
+    """
     return {
         "position": position,
         "velocity": velocity,
-        "height": np.sin(3.0 * position.astype(np.float64)) * 0.45 + 0.55,
-        "action": action.reshape(-1, 1),
+        "height": np.sin(3.0 * np.float64(position)) * 0.45 + 0.55,
+        "action": action,
         "at_right_goal": (position >= params["right_goal_position"]) & (velocity >= params["right_goal_velocity"]),
         "at_left_goal": position <= params["left_goal_position"],
     }
 
 
-class MountainCarEnv(gym.Env[np.ndarray, np.ndarray]):
+class MountainCarEnv(Continuous_MountainCarEnv):
     """Mountain Car (continuous) with a behavioural task.
 
     ## Description
-    A car in a sinusoidal valley (Moore, 1990) with Gymnasium's ``MountainCarContinuous-v0``
-    physics; the task decides what is rewarded and where the episode ends.
+    A car in a sinusoidal valley (Moore, 1990): Gymnasium's ``MountainCarContinuous-v0`` (its
+    physics, reset and rendering, inherited), with a behavioural task deciding what is rewarded
+    and where the episode ends. :func:`dynamics` is the same physics over a batch of cars, for
+    the engine; the features and rewards are one definition for both.
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``: the push. Actions are cast to float32; values outside
-    ``[-1, 1]`` are clipped by the physics, as in Gymnasium.
+    ``[-1, 1]`` are clipped by the physics, as in Gymnasium. An action of another shape, or a
+    NaN, raises ``ValueError``.
 
     ## Observation Space
     ``Box([-1.2, -0.07], [0.6, 0.07], (2,), float32)``: position and velocity.
@@ -84,7 +94,12 @@ class MountainCarEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Arguments
     ``task``: a Mountain Car task id (default ``"MountainCarStandard-v0"``); ``render_mode``:
-    ``"human"`` or ``"rgb_array"`` (Gymnasium's renderer).
+    ``"human"`` or ``"rgb_array"`` (Gymnasium's renderer; needs ``pygame``:
+    ``pip install "latent-envs[render]"``).
+
+    ## Info
+    The step's features as numpy scalars: ``position``, ``velocity``, ``height``, ``action``,
+    ``at_right_goal``, ``at_left_goal``.
 
     ## Example
     ```python
@@ -97,54 +112,23 @@ class MountainCarEnv(gym.Env[np.ndarray, np.ndarray]):
     ```
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
-
     def __init__(self, task: str = "MountainCarStandard-v0", render_mode: str | None = None):
+        super().__init__(render_mode=render_mode)
+        self.state: np.ndarray | None = None
         self.task = Task.from_id(task, FAMILY)
         self._params = dict(load_family(FAMILY).parameters)
-        self.observation_space = spaces.Box(
-            np.array([MIN_POSITION, -MAX_SPEED], dtype=np.float32),
-            np.array([MAX_POSITION, MAX_SPEED], dtype=np.float32),
-            dtype=np.float32,
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-        self.render_mode = render_mode
-        self._renderer: Continuous_MountainCarEnv | None = None
-        self._position = self._velocity = np.zeros(1)
 
-    def _obs(self) -> np.ndarray:
-        return np.array([self._position[0], self._velocity[0]], dtype=np.float32)
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        self._position = np.array([initial_position(self.np_random)])
-        self._velocity = np.zeros(1)
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), {}
-
-    def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=np.float32).reshape(1)
-        self._position, self._velocity = dynamics(self._position, self._velocity, action)
-        features = measure(self._position, self._velocity, action, self._params)
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if type(action) is not np.ndarray or action.dtype is not _FLOAT32:
+            action = np.asarray(action, dtype=np.float32)
+        if action.shape != (1,) or action[0] != action[0]:
+            raise ValueError(action_error(action, self.action_space))
+        if self.state is None:
+            raise ResetNeeded("call reset() before step()")
+        obs = super().step(action)[0]  # Gymnasium's physics; its reward and termination are replaced
+        features = measure(obs[0], obs[1], action[0], self._params)
         reward, terminated = self.task.score(features)
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(), float(reward[0]), bool(terminated[0]), False, info_from(features)
-
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
-            return None
-        if self._renderer is None:
-            self._renderer = Continuous_MountainCarEnv(render_mode=self.render_mode)
-        self._renderer.state = self._obs()
-        return self._renderer.render()
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        return obs, float(reward), bool(terminated), False, features
 
 
 class MountainCarSimulator(Simulator):
