@@ -40,6 +40,9 @@ from .policies import MLPPolicyFamily, policy_family
 _CHUNK = {"mountaincar": 4096}
 _DEFAULT_CHUNK = 1024
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
+_EPISODES_PER_THREAD = 64  # MuJoCo episodes per simulation thread, at least
+_FORWARD_WORK_PER_THREAD = 2**20  # policy parameters x episodes per policy-forward thread, at least
+_MAX_SEED = 2**63 - 1
 
 
 class _ByTask(dict):
@@ -131,7 +134,8 @@ def evaluate(
         episodes: episodes per policy.
         seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``;
             or ``(N,)`` seeds, one per policy: its episode ``j`` starts at ``seed[i] + j``.
-        threads: MuJoCo simulation threads (default: all CPUs).
+        threads: threads at most, for the simulation and the policy forward (default: the CPUs
+            this process may use, at most ``torch.get_num_threads()``); small chunks use fewer.
         chunk_size: episodes simulated at once (default: fit in memory and cache).
         progress: show a progress bar (default: when writing to a terminal).
 
@@ -146,29 +150,20 @@ def evaluate(
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {shape}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
     policy_fam.check(policies)
-    per_policy = np.ndim(seed) > 0
-    base = np.asarray(seed) if per_policy else None
-    if per_policy and (base.shape != (policies.shape[0],) or base.dtype.kind not in "iu" or (base < 0).any()):
-        raise ValueError(
-            f"seed must be a non-negative integer or {policies.shape[0]} of them (one per policy), got {seed!r}"
-        )
-    for name, value, low in (
-        ("episodes", episodes, 1),
-        ("seed", 0 if per_policy else seed, 0),
-        ("chunk_size", chunk_size or 1, 1),
-    ):
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
-            kind = "a positive" if low else "a non-negative"
-            raise ValueError(f"{name} must be {kind} integer, got {value!r}")
-    threads = threads or os.cpu_count() or 1
-    n_policies, total = int(policies.shape[0]), int(policies.shape[0]) * episodes
-    if total == 0:
+    n_policies = int(policies.shape[0])
+    if n_policies == 0:
         raise ValueError("no policies to evaluate (N = 0)")
+    _check_count("episodes", episodes)
+    for name, value in (("chunk_size", chunk_size), ("threads", threads)):
+        if value is not None:
+            _check_count(name, value)
+    starts = episode_seeds(seed, n_policies, episodes)
+    total = n_policies * episodes
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
     capacity = max(1, min(chunk_size or _CHUNK.get(family, _DEFAULT_CHUNK), limit, total))
+    sim_threads, torch_threads = _thread_counts(threads, capacity, policy_fam.num_params)
     source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
-    starts = np.arange(episodes) + (base[:, None] if per_policy else seed + episodes * np.arange(n_policies)[:, None])
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
     with tqdm(
@@ -178,28 +173,58 @@ def evaluate(
         leave=False,
         disable=(not progress) if progress is not None else None,
     ) as bar:
-        sim = make_simulator(family, capacity, threads)
-        with _torch_threads(sim.torch_threads or torch.get_num_threads()):
-            _run(
-                sim,
-                policy_fam,
-                source,
-                episodes,
-                starts.ravel(),
-                compiled,
-                spec.max_episode_steps,
-                returns,
-                lengths,
-                bar.update,
-            )
+        sim = make_simulator(family, capacity, sim_threads)
+        with _torch_threads(sim.torch_threads or torch_threads):
+            _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, spec.max_episode_steps, returns, lengths,
+                 bar.update)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
         returns=_ByTask({t: r.reshape(shape) for t, r in returns.items()}),
         lengths=_ByTask({t: n.reshape(shape) for t, n in lengths.items()}),
-        seed=base.copy() if per_policy else seed,
+        seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
         episodes=episodes,
     )
+
+
+def _check_count(name: str, value: object) -> None:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def episode_seeds(seed: int | Sequence[int] | np.ndarray, n: int, episodes: int) -> np.ndarray:
+    """``(n, episodes)`` int64 reset seeds: ``seed + i * episodes + j``, or ``seed[i] + j`` for
+    one seed per policy; every seed must be a non-negative integer below 2**63."""
+    wrong = f"seed must be a non-negative integer or {n} of them (one per policy), got {seed!r}"
+    if np.ndim(seed) == 0:
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+            raise ValueError(wrong)
+        first, last = int(seed), int(seed) + n * episodes - 1
+    else:
+        first = np.asarray(seed)
+        if first.shape != (n,) or first.dtype.kind not in "iu" or (first < 0).any():
+            raise ValueError(wrong)
+        last = int(first.max()) + episodes - 1
+    if last > _MAX_SEED:
+        raise ValueError(f"seed {seed!r} is too large: its episode seeds would run to {last}, above 2**63 - 1")
+    if np.ndim(first) == 0:
+        return first + np.arange(n * episodes, dtype=np.int64).reshape(n, episodes)
+    return first.astype(np.int64)[:, None] + np.arange(episodes, dtype=np.int64)
+
+
+def _thread_counts(threads: int | None, capacity: int, num_params: int) -> tuple[int, int]:
+    """``(simulation threads, policy-forward threads)`` for a chunk of ``capacity`` episodes.
+
+    At most ``threads``, by default the CPUs this process may run on capped by
+    ``torch.get_num_threads()`` (so ``OMP_NUM_THREADS`` and ``torch.set_num_threads`` bound
+    the engine). Fewer for small chunks: a thread pool costs more than it saves on a few
+    episodes, and idle OpenMP workers spin, which stalls every other process on the machine.
+    """
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    limit = threads or min(cpus, torch.get_num_threads())
+    sim = min(limit, max(1, capacity // _EPISODES_PER_THREAD))
+    forward = min(limit, max(1, capacity * num_params // _FORWARD_WORK_PER_THREAD))
+    return sim, forward
 
 
 @contextlib.contextmanager
@@ -266,6 +291,12 @@ def _run(
             row: np.ndarray | slice = slice(None) if pos is active and active.size == capacity else pos
             obs[row] = sim.observe(sel)
             actions = family.forward(layers, torch.from_numpy(obs).unsqueeze(1))[:, 0].numpy()
+            finite = np.isfinite(obs[row]).all(axis=1) & np.isfinite(actions[row]).all(axis=1)
+            if not finite.all():
+                bad = np.unique(episode_of[active[~finite]] // episodes)
+                raise ValueError(
+                    f"policy rows {bad.tolist()} produce non-finite observations or actions at step "
+                    f"{int(steps[active[~finite]].max()) + 1}: their weights overflow float32")
             features = sim.step(sel, actions[row])
             live = running[sel]
             done = np.zeros_like(live)

@@ -83,10 +83,36 @@ def test_non_integer_episode_counts_and_seeds_are_rejected(medium_policies):
     p = medium_policies["mountaincar"]
     with pytest.raises(ValueError, match="episodes must be a positive integer, got 2.0"):
         latent_envs.evaluate("MountainCarStandard-v0", p, episodes=2.0)
-    with pytest.raises(ValueError, match="seed must be a non-negative integer, got 1.5"):
+    with pytest.raises(ValueError, match="seed must be a non-negative integer or 6 of them .*, got 1.5"):
         latent_envs.evaluate("MountainCarStandard-v0", p, seed=1.5)
-    with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
-        latent_envs.evaluate("MountainCarStandard-v0", p, chunk_size=-3)
+    for name in ("chunk_size", "threads"):
+        for bad in (-3, 0, 1.0):
+            with pytest.raises(ValueError, match=f"{name} must be a positive integer, got {bad}"):
+                latent_envs.evaluate("MountainCarStandard-v0", p, **{name: bad})
+
+
+def test_seeds_out_of_the_int64_range_are_refused_and_unsigned_seeds_are_exact(medium_policies):
+    p = medium_policies["mountaincar"][:3]
+    with pytest.raises(ValueError, match="too large: its episode seeds would run to 9223372036854775808"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, seed=2**63 - 2)
+    with pytest.raises(ValueError, match="too large"):
+        latent_envs.evaluate("MountainCarStandard-v0", p, seed=np.array([0, 1, 2**64 - 1], dtype=np.uint64))
+    big = 2**62 + 1  # not representable in float64: a uint64 seed must not pass through floats
+    unsigned = latent_envs.evaluate("MountainCarStandard-v0", p, episodes=2,
+                                    seed=np.array([big, 5, 9], dtype=np.uint64))
+    signed = latent_envs.evaluate("MountainCarStandard-v0", p, episodes=2, seed=np.array([big, 5, 9]))
+    np.testing.assert_array_equal(unsigned.returns["MountainCarStandard-v0"], signed.returns["MountainCarStandard-v0"])
+    assert unsigned.seed.dtype == np.int64 and unsigned.seed[0] == big
+
+
+@pytest.mark.parametrize("family", ["mountaincar", "hopper"])
+def test_overflowing_policies_raise_naming_their_rows(family):
+    fam = latent_envs.policy_family(family, "medium")
+    policies = fam.init(0, range(5))
+    policies[[1, 3]] *= 1e30  # finite, but the forward overflows float32
+    task = next(iter(latent_envs.load_family(family).tasks))
+    with pytest.raises(ValueError, match=r"policy rows \[1, 3\] produce non-finite"):
+        latent_envs.evaluate(task, policies)
 
 
 def test_results_answer_to_short_and_namespaced_ids(medium_policies):

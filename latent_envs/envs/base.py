@@ -55,9 +55,10 @@ def action_error(action: Any, space: Any) -> str:
     return f"action must be finite, got {action!r}"
 
 
-def info_from(features: Features) -> dict[str, Any]:
-    """A step's ``info``: the features of a batch of one as plain Python scalars."""
-    return {k: (v[0].tolist() if v.ndim == 1 else v[0].copy()) for k, v in features.items()}
+def single(features: Features) -> dict[str, Any]:
+    """The features of a batch of one as those of one step: numpy scalars (copies, for a
+    feature with more dimensions)."""
+    return {k: v[0] if v.ndim == 1 else v[0].copy() for k, v in features.items()}
 
 
 class Simulator(ABC):

@@ -10,20 +10,44 @@ one ``MjData``, so the two paths agree exactly.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
 import mujoco
 import mujoco.batch
 import numpy as np
-from gymnasium import spaces, utils
+from gymnasium import logger, spaces, utils
+from gymnasium.error import ResetNeeded
 
 from ..catalogue import load_family
 from ..rewards import Features
-from .base import Simulator, Slots, Task, info_from
+from .base import Simulator, Slots, Task, action_error, single
 
 State = Mapping[str, np.ndarray]  # "qpos" (n, nq), "qvel" (n, nv) and the family's derived fields
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps
+
+
+#: MuJoCo compiler warnings about Gymnasium's own model files, not the user's to act on
+_ASSET_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+@contextlib.contextmanager
+def _compiler_warnings() -> Iterator[None]:
+    """While a Gymnasium model compiles: drop :data:`_ASSET_WARNINGS` and pass other MuJoCo
+    warnings to ``gymnasium.logger`` (MuJoCo's default handler prints them and appends them to
+    ``MUJOCO_LOG.TXT`` in the current folder)."""
+    previous = mujoco.get_mju_user_warning()
+
+    def warn(message: str) -> None:
+        if not message.startswith(_ASSET_WARNINGS):
+            logger.warn(f"MuJoCo: {message}")
+
+    mujoco.set_mju_user_warning(warn)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 class MujocoTaskEnv:
@@ -38,12 +62,13 @@ class MujocoTaskEnv:
 
     def __init__(self, task: str, **kwargs: Any):
         self.task = Task.from_id(task, self.family)
-        super().__init__(**kwargs)  # the Gymnasium env
+        with _compiler_warnings():
+            super().__init__(**kwargs)  # the Gymnasium env
         utils.EzPickle.__init__(self, task, **kwargs)
         dim = load_family(self.family).observation_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float64)
         self._params = self.feature_params(self.model, self.dt)
-        self._memory: Memory = {}
+        self._memory: Memory | None = None  # set by reset
 
     # -- the family's batched definition -----------------------------------------------------
     @staticmethod
@@ -63,10 +88,6 @@ class MujocoTaskEnv:
         return {"dt": dt, **load_family(cls.family).parameters}
 
     # -- Gymnasium env, batch of one ---------------------------------------------------------
-    def _state(self) -> dict[str, np.ndarray]:
-        fields = ("qpos", "qvel", *self.derived_fields)
-        return {name: getattr(self.data, name)[None].copy() for name in fields}
-
     def _get_obs(self) -> np.ndarray:
         return self.observe(self.data.qpos[None], self.data.qvel[None])[0]
 
@@ -75,14 +96,20 @@ class MujocoTaskEnv:
         self._memory = self.start_memory(self.data.qpos[None], self.data.qvel[None])
         return obs
 
-    def step(self, action: np.ndarray):
-        before = self._state()
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if np.shape(action) != self.action_space.shape:
+            raise ValueError(action_error(action, self.action_space))
+        if self._memory is None:
+            raise ResetNeeded("call reset() before step()")
+        before = {"qpos": self.data.qpos[None].copy()}
         self.do_simulation(action, self.frame_skip)
-        features, self._memory = self.measure(before, self._state(), self._memory, self._params)
-        reward, terminated = self.task.score(features)
+        after = {name: getattr(self.data, name)[None] for name in ("qpos", "qvel", *self.derived_fields)}
+        features, self._memory = self.measure(before, after, self._memory, self._params)
+        info = single(features)
+        reward, terminated = self.task.score(info)  # on scalars: cheaper than on arrays of one
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), float(reward[0]), bool(terminated[0]), False, info_from(features)
+        return self._get_obs(), float(reward), bool(terminated), False, info
 
 
 class MujocoSimulator(Simulator):

@@ -80,14 +80,18 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
         tip, root = params["tip"], params["root"]
         cvel = after["cvel"][:, tip]  # (n, 6): angular, linear at the root's subtree com
         pos = after["xpos"][:, tip]
-        offset = pos - after["subtree_com"][:, root]
-        velocity = cvel[:, 3:] - np.cross(offset, cvel[:, :3])  # shifted to the body origin
-        r = (pos - after["xpos"][:, params["base"]])[:, :2]
-        v = velocity[:, :2]
-        radius = np.linalg.norm(r, axis=1)
+        ox, oy, oz = (pos - after["subtree_com"][:, root]).T
+        wx, wy, wz = cvel[:, 0], cvel[:, 1], cvel[:, 2]
+        # the linear velocity shifted to the body origin: lin - offset x omega (written out:
+        # np.cross and np.linalg.norm cost microseconds each on a batch of one)
+        vx = cvel[:, 3] - (oy * wz - oz * wy)
+        vy = cvel[:, 4] - (oz * wx - ox * wz)
+        vz = cvel[:, 5] - (ox * wy - oy * wx)
+        rx, ry = (pos - after["xpos"][:, params["base"]])[:, :2].T
+        radius = np.sqrt(rx * rx + ry * ry)
         features = {
-            "fingertip_speed": np.linalg.norm(velocity, axis=1),
-            "radial_velocity": np.einsum("ij,ij->i", r, v) / radius,
-            "tangential_velocity": (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]) / radius,
+            "fingertip_speed": np.sqrt(vx * vx + vy * vy + vz * vz),
+            "radial_velocity": (rx * vx + ry * vy) / radius,
+            "tangential_velocity": (rx * vy - ry * vx) / radius,
         }
         return features, memory
