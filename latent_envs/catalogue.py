@@ -2,8 +2,9 @@
 
 Each environment family has one JSON file in ``tasks/`` (installed as the package data
 ``latent_envs.tasks``) holding its horizon, the state bounds that standardise policy inputs,
-the policy sizes, the thresholds of its terminations, the default learning rate of its
-autoencoder and, per task, a reward *specification*.
+its action dimension, the layout of its probe states, the engine's chunk of episodes, the
+paper's PGPE settings, the policy sizes, the thresholds of its terminations, the default
+learning rate of its autoencoder and, per task, a reward *specification*.
 The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
 """
@@ -46,6 +47,16 @@ class TaskSpec:
 
 
 @dataclass(frozen=True)
+class ProbeSpec:
+    """How a family's probe states are laid out over its observation box: a ``"grid"`` of
+    ``ceil(sqrt(count))`` points per axis (2-D boxes), or ``count`` ``"uniform"`` draws of ``seed``."""
+
+    kind: str
+    count: int
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class FamilySpec:
     """An environment family's catalogue entry."""
 
@@ -56,6 +67,10 @@ class FamilySpec:
     observation_low: np.ndarray
     observation_high: np.ndarray
     observation_names: tuple[str, ...]
+    action_dim: int
+    probes: ProbeSpec  #: the states on which policies' behaviours are compared
+    engine_chunk: int  #: episodes the engine simulates at once by default (the fastest measured)
+    pgpe: Mapping[str, Any]  #: the paper's Latent PGPE settings for this family (``generations`` included)
     policy_sizes: Mapping[str, tuple[int, ...]]
     latent_decoder: str  #: the bundled decoder of the family's latent tasks
     autoencoder_lr: float  #: the Adam rate ``pretrain`` trains this family's autoencoders at by default
@@ -71,6 +86,13 @@ def _freeze(array: list[float]) -> np.ndarray:
     out = np.asarray(array, dtype=np.float64)
     out.setflags(write=False)
     return out
+
+
+def _probes(family: str, raw: Mapping[str, Any]) -> ProbeSpec:
+    probes = ProbeSpec(**raw)
+    if probes.kind not in ("grid", "uniform") or probes.count < 1:
+        raise ValueError(f"tasks/{family}.json: probes must be a 'grid' or 'uniform' kind with count >= 1, got {raw}")
+    return probes
 
 
 @functools.cache
@@ -101,6 +123,10 @@ def load_family(name: str) -> FamilySpec:
         observation_low=low,
         observation_high=high,
         observation_names=tuple(bounds["names"]),
+        action_dim=int(raw["action_dim"]),
+        probes=_probes(name, raw["probes"]),
+        engine_chunk=int(raw["engine_chunk"]),
+        pgpe=MappingProxyType(dict(raw["pgpe"])),
         policy_sizes=MappingProxyType({k: tuple(v) for k, v in raw["policy_sizes"].items()}),
         latent_decoder=raw["latent_decoder"],
         autoencoder_lr=float(raw["autoencoder_lr"]),

@@ -36,9 +36,6 @@ from .envs import Task, make_simulator
 from .envs.base import Simulator
 from .policies import MLPPolicyFamily, policy_family
 
-#: episodes simulated at once (measured best on 2 cores: benchmarks/rollout_throughput.py)
-_CHUNK = {"mountaincar": 4096}
-_DEFAULT_CHUNK = 1024
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 _EPISODES_PER_THREAD = 64  # MuJoCo episodes per simulation thread, at least
 _FORWARD_WORK_PER_THREAD = 2**20  # policy parameters x episodes per policy-forward thread, at least
@@ -161,7 +158,7 @@ def evaluate(
     total = n_policies * episodes
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
-    capacity = max(1, min(chunk_size or _CHUNK.get(family, _DEFAULT_CHUNK), limit, total))
+    capacity = max(1, min(chunk_size or spec.engine_chunk, limit, total))
     sim_threads, torch_threads = _thread_counts(threads, capacity, policy_fam.num_params)
     source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
     returns = {t.spec.id: np.zeros(total) for t in compiled}

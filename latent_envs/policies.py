@@ -51,7 +51,7 @@ class MLPPolicyFamily:
         self.size = size
         self.hidden = spec.policy_sizes[size]
         self.observation_dim = spec.observation_dim
-        self.action_dim = _action_dim(env_family)
+        self.action_dim = spec.action_dim
         widths = (self.observation_dim, *self.hidden, self.action_dim)
         self.layer_shapes: tuple[tuple[int, int], ...] = tuple(zip(widths[:-1], widths[1:], strict=False))  # (in, out)
         self.num_params = sum(i * o + o for i, o in self.layer_shapes)
@@ -227,10 +227,6 @@ class _MLPActions(torch.autograd.Function):
                 dz = torch.matmul(dz, w.mT).mul_(slopes[i - 1])
         dx = torch.matmul(dz, layers[0][0].mT).sum_to_size(x.shape) if ctx.needs_input_grad[2] else None
         return None, grad, dx
-
-
-def _action_dim(env_family: str) -> int:
-    return {"mountaincar": 1, "reacher": 2, "hopper": 3, "halfcheetah": 6}[env_family]
 
 
 @functools.cache

@@ -1,7 +1,7 @@
 """Probe states: a fixed set of states per family on which policies' behaviour is compared.
 
-Mountain Car uses a grid over the catalogue's state box (55 x 55 = 3,025 states); the MuJoCo
-families use states drawn uniformly from their box with a fixed seed (3,000). The behavioural
+Each family's catalogue entry says how they cover its observation box: Mountain Car a grid
+(55 x 55 = 3,025 states), the MuJoCo families 3,000 uniform draws of a fixed seed. The behavioural
 distance between two policies is computed from their actions on these states.
 """
 
@@ -15,21 +15,19 @@ import torch
 from .catalogue import load_family
 from .policies import MLPPolicyFamily
 
-PROBE_COUNT = 3000
-PROBE_SEED = 0
-
 
 @functools.cache
-def probe_states(family: str, count: int = PROBE_COUNT, seed: int = PROBE_SEED) -> np.ndarray:
-    """``(M, S)`` float32 probe states of ``family`` (read-only; cached)."""
+def probe_states(family: str) -> np.ndarray:
+    """``(M, S)`` float32 probe states of ``family``, laid out as its catalogue's ``probes`` say
+    (read-only; cached)."""
     spec = load_family(family)
-    low, high = spec.observation_low, spec.observation_high
-    if family == "mountaincar":
-        side = int(np.ceil(np.sqrt(count)))
-        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high, strict=False)]
+    low, high, probes = spec.observation_low, spec.observation_high, spec.probes
+    if probes.kind == "grid":
+        side = int(np.ceil(np.sqrt(probes.count)))
+        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high, strict=True)]
         states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(low))
     else:
-        states = np.random.default_rng(seed).uniform(low, high, size=(count, len(low)))
+        states = np.random.default_rng(probes.seed).uniform(low, high, size=(probes.count, len(low)))
     states = states.astype(np.float32)
     states.setflags(write=False)
     return states

@@ -42,3 +42,12 @@ def test_mujoco_asset_warnings_reach_neither_the_terminal_nor_the_folder(tmp_pat
     out, err = capfd.readouterr()
     assert "settotalmass" not in out + err
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_mujoco_keywords_are_honoured_or_refused():
+    with pytest.raises(TypeError, match=r"not \['healthy_z_range'\]"):
+        gym.make("latent_envs/HopperJump-v0", healthy_z_range=(0.5, 2.0))
+    with pytest.raises(TypeError, match="frame_skip"):
+        gym.make("latent_envs/ReacherSpeed-v0", frame_skip=5)
+    env = gym.make("latent_envs/ReacherSpeed-v0", width=64, height=48)  # rendering keywords pass through
+    assert env.unwrapped.width == 64 and env.unwrapped.height == 48

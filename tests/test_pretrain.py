@@ -139,9 +139,11 @@ def test_mujoco_probes_are_seeded_uniform_samples_in_the_box(family):
     assert states.shape == (3000, len(low)) and states.dtype == np.float32
     assert not states.flags.writeable
     assert (states >= low).all() and (states <= high).all()
-    # identical when computed afresh (not only the cached object), different for another seed
+    # identical when computed afresh (not only the cached object): the catalogue's seeded draws
     np.testing.assert_array_equal(probe_states.__wrapped__(family), states)
-    assert not np.array_equal(probe_states.__wrapped__(family, seed=1), states)
+    probes = catalogue_json(family)["probes"]
+    draws = np.random.default_rng(probes["seed"]).uniform(bounds["low"], bounds["high"], (probes["count"], len(low)))
+    np.testing.assert_array_equal(draws.astype(np.float32), states)
     # uniform: about half below the midpoint in every dimension, mean at the centre
     below = (states < (low + high) / 2).mean(0)
     assert np.all(np.abs(below - 0.5) < 0.05)

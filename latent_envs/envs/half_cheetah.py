@@ -37,8 +37,9 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
     No termination; truncation at 1000 steps.
 
     ## Arguments
-    ``task``: a HalfCheetah task id (default ``"HalfCheetahForward-v0"``); other keyword
-    arguments go to Gymnasium's ``HalfCheetahEnv``.
+    ``task``: a HalfCheetah task id (default ``"HalfCheetahForward-v0"``); the rendering keywords of
+    Gymnasium's MuJoCo envs (``render_mode``, ``width``, ``height``, ``camera_id``, ...). Keywords
+    that would change the model, reward or observation raise ``TypeError``.
 
     ## Example
     ```python

@@ -37,8 +37,9 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
     Truncation: 1000 steps.
 
     ## Arguments
-    ``task``: a Hopper task id (default ``"HopperForward-v0"``); other keyword arguments go to
-    Gymnasium's ``HopperEnv`` (``render_mode``, ``reset_noise_scale``, ...).
+    ``task``: a Hopper task id (default ``"HopperForward-v0"``); the rendering keywords of
+    Gymnasium's MuJoCo envs (``render_mode``, ``width``, ``height``, ``camera_id``, ...). Keywords
+    that would change the model, reward or observation raise ``TypeError``.
 
     ## Example
     ```python

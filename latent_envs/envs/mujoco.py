@@ -28,6 +28,9 @@ State = Mapping[str, np.ndarray]  # "qpos" (n, nq), "qvel" (n, nv) and the famil
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps
 
 
+#: the Gymnasium keywords a task env honours: rendering only, so that the env stays the engine's twin
+RENDER_KWARGS = frozenset({"render_mode", "width", "height", "camera_id", "camera_name", "default_camera_config",
+                           "max_geom", "visual_options"})
 #: MuJoCo compiler warnings about Gymnasium's own model files, not the user's to act on
 _ASSET_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
 
@@ -62,6 +65,11 @@ class MujocoTaskEnv:
 
     def __init__(self, task: str, **kwargs: Any):
         self.task = Task.from_id(task, self.family)
+        other = sorted(set(kwargs) - RENDER_KWARGS)
+        if other:
+            raise TypeError(
+                f"{type(self).__name__} takes task and the rendering keywords {sorted(RENDER_KWARGS)}, not {other}: "
+                f"the task fixes the model, reward, termination and observation (the engine simulates the same)")
         with _compiler_warnings():
             super().__init__(**kwargs)  # the Gymnasium env
         utils.EzPickle.__init__(self, task, **kwargs)

@@ -40,8 +40,9 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
     No termination; truncation at 50 steps.
 
     ## Arguments
-    ``task``: a Reacher task id (default ``"ReacherSpeed-v0"``); other keyword arguments go
-    to Gymnasium's ``ReacherEnv``.
+    ``task``: a Reacher task id (default ``"ReacherSpeed-v0"``); the rendering keywords of
+    Gymnasium's MuJoCo envs (``render_mode``, ``width``, ``height``, ``camera_id``, ...). Keywords
+    that would change the model, reward or observation raise ``TypeError``.
 
     ## Example
     ```python

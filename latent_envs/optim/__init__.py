@@ -1,5 +1,14 @@
 """Optimizers for latent (and parameter) behaviour optimization."""
 
-from .pgpe import PAPER_SETTINGS, PGPE
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any
+
+from ..catalogue import FAMILY_NAMES, load_family
+from .pgpe import PGPE
+
+#: The paper's Latent PGPE settings per family (appendix "(Latent) PGPE"), from each family's
+#: catalogue entry ``pgpe``; Hopper and HalfCheetah, which the paper does not optimize, take Reacher's.
+PAPER_SETTINGS: Mapping[str, Mapping[str, Any]] = MappingProxyType({f: load_family(f).pgpe for f in FAMILY_NAMES})
 
 __all__ = ["PAPER_SETTINGS", "PGPE"]

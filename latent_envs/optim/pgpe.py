@@ -42,19 +42,8 @@ Example::
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import ArrayLike
-
-#: The paper's hyper-parameters (appendix "(Latent) PGPE"); Hopper and HalfCheetah, which the
-#: paper does not optimize, take Reacher's.
-PAPER_SETTINGS: dict[str, dict[str, Any]] = {
-    "mountaincar": dict(popsize=4, std_init=0.6, center_lr=0.05, std_lr=0.1, generations=50),
-    "reacher": dict(popsize=10, std_init=0.3, center_lr=0.1, std_lr=0.1, center_lr_final=0.2, generations=200),
-}
-PAPER_SETTINGS["hopper"] = dict(PAPER_SETTINGS["reacher"])
-PAPER_SETTINGS["halfcheetah"] = dict(PAPER_SETTINGS["reacher"])
 
 
 class PGPE:
