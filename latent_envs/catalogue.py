@@ -44,6 +44,10 @@ class TaskSpec:
         """The id of its latent twin, e.g. ``"latent_envs/LatentHopperJump-v0"``."""
         return f"{NAMESPACE}/Latent{self.id}"
 
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        """Pickle (and copy) by reference: the catalogue entry of the same id."""
+        return find_task, (_catalogue_id(self, find_task, self.id),)
+
 
 @dataclass(frozen=True)
 class FamilySpec:
@@ -65,6 +69,17 @@ class FamilySpec:
     @property
     def observation_dim(self) -> int:
         return len(self.observation_low)
+
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        """Pickle (and copy) by reference: the catalogue entry of the same name."""
+        return load_family, (_catalogue_id(self, load_family, self.name),)
+
+
+def _catalogue_id(entry: TaskSpec | FamilySpec, lookup: Any, key: str) -> str:
+    """``key``, after checking that ``lookup(key)`` is ``entry`` (only catalogue entries pickle by reference)."""
+    if lookup(key) is not entry:
+        raise TypeError(f"cannot pickle {type(entry).__name__} {key!r}: it is not the catalogue's entry of that name")
+    return key
 
 
 def _freeze(array: list[float]) -> np.ndarray:

@@ -33,11 +33,28 @@ from ``s + i``, so with ``episodes > 1`` the first step's episodes of neighbouri
 ## Episode End
 Every step terminates (``terminated=True``, ``truncated=False``).
 
+## Rendering
+``render_mode="rgb_array"``: ``render()`` is the final frame of the last step's last episode;
+``"rgb_array_list"``: the frames of the step's episodes (each from its start), those not yet
+returned by an earlier ``render()`` (Gymnasium's ``RenderCollection`` convention), so that
+``gymnasium.wrappers.RecordVideo`` records the behaviour a code decodes to. After ``reset``, both
+show the start of the next step's first episode. Only with a render mode is the task env made
+with ``render_mode="rgb_array"``. The vector form renders as ``SyncVectorEnv`` does, a tuple with
+one render per sub-env, by replaying each sub-env's episodes in a rendering task env.
+MuJoCo families render offscreen: without a display set ``MUJOCO_GL=egl`` (or ``osmesa``).
+
 ## Info
 ``latent_code`` (the code decoded, after mapping and clipping), ``clipped``, ``episode_seed``,
 ``episode_returns`` and ``episode_lengths`` (``(episodes,)``), and ``task_returns``: the mean
 return of every task of the family that ends on the same condition (the same trajectories score
 them all), keyed by task id.
+
+## Pickling and processes
+Both forms pickle and copy (the decoder by value, a bundled one by name), as ``SubprocVecEnv``,
+Ray and ``AsyncVectorEnv`` with the ``spawn`` context need. A process forked from one that has
+run torch, e.g. a worker of ``gym.make_vec(id, n, vectorization_mode="async")``, runs torch on
+one thread: GNU OpenMP's thread pool does not survive ``fork()``, and a multi-threaded op in the
+child would wait forever for the parent's workers.
 
 ## Example
 >>> import gymnasium as gym, latent_envs
@@ -50,8 +67,10 @@ them all), keyed by task id.
 
 from __future__ import annotations
 
+import copy
 import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -62,13 +81,29 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .catalogue import find_task, load_family
-from .decoder import Decoder, load_decoder
+from .decoder import Decoder, list_pretrained, load_decoder
 from .engine import evaluate
 from .envs import Task
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
 _SEED_RANGE = 2**31
+RENDER_MODES = ("rgb_array", "rgb_array_list")
+
+
+def _single_threaded_torch() -> None:
+    torch.set_num_threads(1)
+
+
+os.register_at_fork(after_in_child=_single_threaded_torch)
+
+
+def _next_seed(pending: int | None, rng: np.random.Generator, episodes: int, peek: bool = False) -> int:
+    """The first episode seed of the next step: the pending reset seed, else a draw from ``rng``
+    (with ``peek``, from a copy, so that the step draws the same)."""
+    if pending is not None:
+        return pending
+    return int((copy.deepcopy(rng) if peek else rng).integers(_SEED_RANGE - episodes))
 
 
 class _LatentProblem:
@@ -79,6 +114,9 @@ class _LatentProblem:
         if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
         self.decoder = load_decoder(decoder)
+        # A bundled decoder pickles by name; any other by value.
+        self.bundled = decoder if isinstance(decoder, str) and decoder in list_pretrained() and not Path(
+            decoder).exists() else None
         family = self.decoder.family
         obs_shape, act_shape = getattr(observation_space, "shape", None), getattr(action_space, "shape", None)
         if obs_shape != (family.observation_dim,) or act_shape != (family.action_dim,):
@@ -95,6 +133,14 @@ class _LatentProblem:
         k = self.decoder.latent_dim
         self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
                              else spaces.Box(self.low, self.high, dtype=np.float32))
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "decoder": None} if self.bundled else self.__dict__
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self.bundled:
+            self.decoder = load_decoder(self.bundled)
 
     def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Latent codes ``batch + (k,)`` and whether each was clipped, from actions (of any
@@ -119,28 +165,46 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Args:
         env: the task env (an id such as ``"latent_envs/MountainCarStandard-v0"``, or an env
-            whose episodes end by themselves, e.g. made by ``gym.make``).
+            whose episodes end by themselves, e.g. made by ``gym.make``; to render, made with
+            ``render_mode="rgb_array"``).
         decoder: a :class:`~latent_envs.Decoder`, a bundled name or a path.
         episodes: episodes per evaluation; the reward is their mean return.
         normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
+        render_mode: ``None``, ``"rgb_array"`` or ``"rgb_array_list"``.
 
-    See :mod:`latent_envs.latent_env` for the spaces, seeding and info.
+    See :mod:`latent_envs.latent_env` for the spaces, seeding, rendering and info.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES)}
 
-    def __init__(self, env: gym.Env | str, decoder: DecoderLike, episodes: int = 1, normalize_action: bool = True):
-        self.env = gym.make(env) if isinstance(env, str) else env
+    def __init__(self, env: gym.Env | str, decoder: DecoderLike, episodes: int = 1, normalize_action: bool = True,
+                 render_mode: str | None = None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
+        if isinstance(env, str):
+            env = gym.make(env, render_mode="rgb_array") if render_mode else gym.make(env)
+        elif render_mode and env.render_mode != "rgb_array":
+            raise ValueError(f"to render, the task env must be made with render_mode='rgb_array', not "
+                             f"{env.render_mode!r}")
+        self.env = env
         task = getattr(self.env.unwrapped, "task", None)
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, decoder, episodes, normalize_action,
                                        self.env.observation_space, self.env.action_space,
                                        self.env.spec.id if self.env.spec else repr(self.env))
-        self.decoder = self._problem.decoder
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
         self.action_space = self._problem.action_space
         self.observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self.metadata = {**self.metadata, "render_fps": self.env.metadata.get("render_fps", 30)}
+        self.render_mode = render_mode
         self._pending_seed: int | None = None
+        self._frames: list[np.ndarray] | None = None  # None until the first reset
+        self._at_start = False  # whether the task env shows the start of the next step's first episode
+
+    @property
+    def decoder(self) -> Decoder:
+        """The decoder that maps codes to policies."""
+        return self._problem.decoder
 
     def latent_code(self, action: np.ndarray) -> np.ndarray:
         """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
@@ -149,20 +213,62 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self._pending_seed = seed
+        if self.render_mode:
+            self._show_start(_next_seed(seed, self.np_random, self.episodes, peek=True))
         return _OBS.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        problem = self._problem
-        code, clipped = problem.codes(action, ())
-        seed = self._pending_seed
-        seed = int(self.np_random.integers(_SEED_RANGE - self.episodes) if seed is None else seed)
+        code, clipped = self._problem.codes(action, ())
+        seed = _next_seed(self._pending_seed, self.np_random, self.episodes)
         self._pending_seed = None
+        own, lengths, returns = self._play(code, seed)
+        info = {
+            "latent_code": code,
+            "clipped": bool(clipped),
+            "episode_seed": seed,
+            "episode_returns": own,
+            "episode_lengths": lengths,
+            "task_returns": {t: float(r.mean()) for t, r in returns.items()},
+        }
+        return _OBS.copy(), float(own.mean()), True, False, info
+
+    def render(self) -> np.ndarray | list[np.ndarray] | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
+            return None
+        if self._frames is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self.render_mode == "rgb_array":
+            return self._frames[-1]
+        frames, self._frames = self._frames, []
+        return frames
+
+    def close(self) -> None:
+        self.env.close()
+
+    def _show_start(self, seed: int) -> None:
+        """Put the task env at the start of the episode ``seed`` and record its frame."""
+        self.env.reset(seed=seed)
+        self._frames = [self.env.render()]
+        self._at_start = True
+
+    def _record(self, final: bool) -> None:
+        if self.render_mode == "rgb_array_list" or (final and self.render_mode):
+            frame = self.env.render()
+            self._frames = [frame] if self.render_mode == "rgb_array" else [*self._frames, frame]
+
+    def _play(self, code: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Run the policy of ``code`` for the step's episodes from ``seed``: returns and lengths
+        ``(episodes,)``, and the returns of every task the trajectories score."""
+        problem = self._problem
         net = self.decoder.family.to_module(self.decoder.decode(code))
         returns = {t.spec.id: np.zeros(self.episodes) for t in problem.tasks}
         own = np.zeros(self.episodes)
         lengths = np.zeros(self.episodes, dtype=np.int64)
         for j in range(self.episodes):
             obs, _ = self.env.reset(seed=seed + j)
+            if j or not self._at_start:
+                self._record(final=False)
             done = False
             while not done:
                 with torch.no_grad():
@@ -175,18 +281,9 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                     for task in problem.tasks:
                         returns[task.spec.id][j] += task.score(features)[0][0]
                 done = terminated or truncated
-        info = {
-            "latent_code": code,
-            "clipped": bool(clipped),
-            "episode_seed": seed,
-            "episode_returns": own,
-            "episode_lengths": lengths,
-            "task_returns": {t: float(r.mean()) for t, r in returns.items()},
-        }
-        return _OBS.copy(), float(own.mean()), True, False, info
-
-    def close(self) -> None:
-        self.env.close()
+                self._record(final=done and j == self.episodes - 1)
+        self._at_start = False
+        return own, lengths, returns
 
 
 class LatentVectorEnv(VectorEnv):
@@ -199,14 +296,15 @@ class LatentVectorEnv(VectorEnv):
 
     Args:
         env: a task id, e.g. ``"latent_envs/MountainCarStandard-v0"``.
-        decoder, episodes, normalize_action: as for :class:`LatentActionEnv`.
+        decoder, episodes, normalize_action, render_mode: as for :class:`LatentActionEnv`.
         num_envs: codes evaluated per step.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(RENDER_MODES)}
 
     def __init__(
-        self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True
+        self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True,
+        render_mode: str | None = None,
     ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -218,8 +316,14 @@ class LatentVectorEnv(VectorEnv):
         self._problem = _LatentProblem(
             task, decoder, episodes, normalize_action, single.observation_space, single.action_space, spec.env_id
         )
+        self.metadata = {**self.metadata, "render_fps": single.metadata.get("render_fps", 30)}
         single.close()
-        self.decoder = self._problem.decoder
+        self.render_mode = render_mode
+        # Rendering replays each sub-env's episodes in a rendering single env.
+        self._views = [
+            LatentActionEnv(spec.env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode)
+            for _ in range(num_envs)
+        ] if render_mode else []
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
         self.task_id = spec.env_id  #: the task env's id, e.g. "latent_envs/HopperJump-v0"
@@ -230,6 +334,11 @@ class LatentVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(self.num_envs)]
         self._pending: list[int | None] = [None] * self.num_envs
+
+    @property
+    def decoder(self) -> Decoder:
+        """The decoder that maps codes to policies."""
+        return self._problem.decoder
 
     def latent_code(self, action: np.ndarray) -> np.ndarray:
         """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
@@ -248,16 +357,15 @@ class LatentVectorEnv(VectorEnv):
             if s is not None:
                 self._rngs[i] = np.random.default_rng(s)  # what gym.Env.reset(seed=s) does
             self._pending[i] = s
+        for view, pending, rng in zip(self._views, self._pending, self._rngs, strict=False):
+            view._show_start(_next_seed(pending, rng, self.episodes, peek=True))
         return np.zeros((self.num_envs, 1), dtype=np.float32), {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         problem = self._problem
         codes, clipped = problem.codes(actions, (self.num_envs,))
         seeds = np.array(
-            [
-                p if p is not None else rng.integers(_SEED_RANGE - self.episodes)
-                for p, rng in zip(self._pending, self._rngs, strict=False)
-            ],
+            [_next_seed(p, rng, self.episodes) for p, rng in zip(self._pending, self._rngs, strict=True)],
             dtype=np.int64,
         )
         self._pending = [None] * self.num_envs
@@ -283,4 +391,17 @@ class LatentVectorEnv(VectorEnv):
                 "task_returns": {t: float(result.returns[t][i].mean()) for t in result.tasks},
             }
             infos = self._add_info(infos, {"final_obs": _OBS.copy(), "final_info": info}, i)
+        for view, code, seed in zip(self._views, codes, seeds, strict=False):
+            view._play(code, int(seed))
         return (obs, own.mean(axis=1), np.ones(self.num_envs, dtype=bool), np.zeros(self.num_envs, dtype=bool), infos)
+
+    def render(self) -> tuple[np.ndarray | list[np.ndarray], ...] | None:
+        """One render per sub-env, as :meth:`LatentActionEnv.render` (``None`` without a render mode)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make_vec")
+            return None
+        return tuple(view.render() for view in self._views)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for view in self._views:
+            view.close()

@@ -34,6 +34,10 @@ class Task:
             raise ValueError(f"task {task_id!r} belongs to {spec.family}, not {family} ({family_tasks})")
         return cls(spec, make_reward(spec.reward))
 
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        """Pickle (and copy) by reference to the catalogue id: ``Task.from_id(spec.id)``."""
+        return Task.from_id, (self.spec.id,)
+
     def terminated(self, features: Features) -> np.ndarray:
         """``(n,)`` bool: the episodes this step ends."""
         name = self.spec.terminates_when
