@@ -34,14 +34,16 @@ from ``s + i``, so with ``episodes > 1`` the first step's episodes of neighbouri
 Every step terminates (``terminated=True``, ``truncated=False``).
 
 ## Rendering
-``render_mode="rgb_array"``: ``render()`` is the final frame of the last step's last episode;
-``"rgb_array_list"``: the frames of the step's episodes (each from its start), those not yet
-returned by an earlier ``render()`` (Gymnasium's ``RenderCollection`` convention), so that
-``gymnasium.wrappers.RecordVideo`` records the behaviour a code decodes to. After ``reset``, both
-show the start of the next step's first episode. Only with a render mode is the task env made
-with ``render_mode="rgb_array"``. The vector form renders as ``SyncVectorEnv`` does, a tuple with
-one render per sub-env, by replaying each sub-env's episodes in a rendering task env.
-MuJoCo families render offscreen: without a display set ``MUJOCO_GL=egl`` (or ``osmesa``).
+``render_mode="rgb_array"``: ``render()`` is the final frame of the last step's last episode
+(drawn when asked for: a step costs what it does without rendering); ``"rgb_array_list"``: the
+frames of the step's episodes, each from its start, that no earlier ``render()`` returned
+(Gymnasium's ``RenderCollection`` convention), so that ``gymnasium.wrappers.RecordVideo``
+records the behaviour a code decodes to (every frame is kept: a 1000-step MuJoCo episode at
+480x480 is 0.7 GB). After ``reset``, both show the start of the next step's first episode. Only
+with a render mode is the task env made with ``render_mode="rgb_array"``. The vector form renders
+as ``SyncVectorEnv`` does, a tuple of one render per sub-env: each step replays every sub-env's
+episodes in a rendering single env. MuJoCo renders offscreen: without a display, set
+``MUJOCO_GL=egl`` (or ``osmesa``).
 
 ## Info
 ``latent_code`` (the code decoded, after mapping and clipping), ``clipped``, ``episode_seed``,
@@ -198,7 +200,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": self.env.metadata.get("render_fps", 30)}
         self.render_mode = render_mode
         self._pending_seed: int | None = None
-        self._frames: list[np.ndarray] | None = None  # None until the first reset
+        self._frames: list[np.ndarray] | None = None  # those not yet returned (rgb_array_list); None until reset
         self._at_start = False  # whether the task env shows the start of the next step's first episode
 
     @property
@@ -238,8 +240,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         if self._frames is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        if self.render_mode == "rgb_array":
-            return self._frames[-1]
+        if self.render_mode == "rgb_array":  # the task env is where the last episode ended, or at the start
+            return self.env.render()
         frames, self._frames = self._frames, []
         return frames
 
@@ -247,15 +249,15 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.env.close()
 
     def _show_start(self, seed: int) -> None:
-        """Put the task env at the start of the episode ``seed`` and record its frame."""
+        """Put the task env at the start of the episode ``seed`` (and record its frame)."""
         self.env.reset(seed=seed)
-        self._frames = [self.env.render()]
+        self._frames = []
+        self._record()
         self._at_start = True
 
-    def _record(self, final: bool) -> None:
-        if self.render_mode == "rgb_array_list" or (final and self.render_mode):
-            frame = self.env.render()
-            self._frames = [frame] if self.render_mode == "rgb_array" else [*self._frames, frame]
+    def _record(self) -> None:
+        if self.render_mode == "rgb_array_list":
+            self._frames.append(self.env.render())
 
     def _play(self, code: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Run the policy of ``code`` for the step's episodes from ``seed``: returns and lengths
@@ -268,7 +270,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         for j in range(self.episodes):
             obs, _ = self.env.reset(seed=seed + j)
             if j or not self._at_start:
-                self._record(final=False)
+                self._record()
             done = False
             while not done:
                 with torch.no_grad():
@@ -281,7 +283,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                     for task in problem.tasks:
                         returns[task.spec.id][j] += task.score(features)[0][0]
                 done = terminated or truncated
-                self._record(final=done and j == self.episodes - 1)
+                self._record()
         self._at_start = False
         return own, lengths, returns
 

@@ -219,6 +219,18 @@ def test_the_task_env_renders_only_when_rendering_is_asked_for(pygame_renders):
         assert env.render() is None
 
 
+def test_rgb_array_draws_only_when_asked_as_sb3s_make_vec_env_asks_for_it(monkeypatch):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(LATENT_MOUNTAIN_CAR, n_envs=1).envs[0].unwrapped  # SB3 makes it with render_mode="rgb_array"
+    assert env.render_mode == "rgb_array"
+    drawn = []
+    monkeypatch.setattr(env.env, "render", lambda: drawn.append(1))
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    assert drawn == []
+
+
 def test_rgb_array_shows_the_start_then_the_last_episodes_final_frame(pygame_renders):
     env = gym.make(LATENT_MOUNTAIN_CAR, render_mode="rgb_array")
     plain = gym.make(MOUNTAIN_CAR, render_mode="rgb_array")
@@ -293,11 +305,11 @@ def test_record_video_records_the_behaviour_of_a_code(tmp_path, pygame_renders):
     pytest.importorskip("moviepy", reason="gymnasium.wrappers.RecordVideo writes with moviepy")
     from gymnasium.wrappers import RecordVideo
 
-    env = RecordVideo(short_latent(LATENT_MOUNTAIN_CAR, render_mode="rgb_array_list"), str(tmp_path),
+    env = RecordVideo(short_latent(LATENT_MOUNTAIN_CAR, render_mode="rgb_array_list"), str(tmp_path / "videos"),
                       episode_trigger=lambda episode: True, disable_logger=True)
     env.reset(seed=0)
     length = env.step(env.action_space.sample())[4]["episode_lengths"][0]
     env.close()
-    videos = list(tmp_path.glob("*.mp4"))
+    videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 0
     assert len(env.render_history) == length + 1
