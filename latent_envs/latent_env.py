@@ -97,6 +97,8 @@ def _single_threaded_torch() -> None:
     torch.set_num_threads(1)
 
 
+# GNU OpenMP's thread pool does not survive fork(): a forked child's first multi-threaded torch op
+# would wait forever for workers it does not have (e.g. in AsyncVectorEnv's workers).
 os.register_at_fork(after_in_child=_single_threaded_torch)
 
 
@@ -116,9 +118,9 @@ class _LatentProblem:
         if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
         self.decoder = load_decoder(decoder)
-        # A bundled decoder pickles by name; any other by value.
-        self.bundled = decoder if isinstance(decoder, str) and decoder in list_pretrained() and not Path(
-            decoder).exists() else None
+        # A bundled decoder (a name load_decoder does not read as a path) pickles by name, any other by value.
+        named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
+        self.bundled: str | None = decoder if named else None
         family = self.decoder.family
         obs_shape, act_shape = getattr(observation_space, "shape", None), getattr(action_space, "shape", None)
         if obs_shape != (family.observation_dim,) or act_shape != (family.action_dim,):

@@ -27,6 +27,8 @@ TASK_IDS = latent_envs.list_tasks()
 LATENT_IDS = latent_envs.list_tasks(latent=True)
 FIRST_OF_FAMILY = [latent_envs.list_tasks(f)[0] for f in latent_envs.FAMILY_NAMES]
 MOUNTAIN_CAR, LATENT_MOUNTAIN_CAR = "latent_envs/MountainCarStandard-v0", "latent_envs/LatentMountainCarStandard-v0"
+#: codes of the bundled Mountain Car decoder whose cars reach the goal in about 90 steps (of 999)
+QUICK_CARS = np.array([[0.96, 0.91], [0.63, 0.83]], dtype=np.float32)
 
 
 def short_latent(latent_id: str, steps: int = 25, render_mode: str | None = None, **kwargs) -> gym.Env:
@@ -74,7 +76,8 @@ def test_checkers_pass_on_every_latent_id(latent_id, no_warnings):
     sb3_check_env(env.unwrapped)
 
 
-@pytest.mark.parametrize("env_id", FIRST_OF_FAMILY + [f"latent_envs/Latent{t.split('/')[1]}" for t in FIRST_OF_FAMILY])
+@pytest.mark.parametrize("env_id", FIRST_OF_FAMILY + [latent_envs.find_task(t).latent_env_id
+                                                      for t in FIRST_OF_FAMILY[:3]])  # HalfCheetah's: 1000 steps
 def test_render_checks_pass_with_rgb_array(env_id, pygame_renders, mujoco_renders, no_warnings):
     env = gym.make(env_id, render_mode="rgb_array")
     if env_id in LATENT_IDS:  # every declared mode too: the latent ids declare only array modes
@@ -90,9 +93,15 @@ def test_render_checks_pass_with_rgb_array(env_id, pygame_renders, mujoco_render
 # -- pickling -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", TASK_IDS + LATENT_IDS)
 def test_every_env_pickles_and_copies_into_an_env_that_steps_identically(env_id):
-    env = short_latent(env_id) if env_id in LATENT_IDS else gym.make(env_id)
-    for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
-        check_environments_match(env, clone, num_steps=3 if env_id in LATENT_IDS else 30, seed=7)
+    """Identical to the pickled copy, the deep copy and another env of the id (Gymnasium's determinism test)."""
+    latent = env_id in LATENT_IDS
+
+    def make():
+        return short_latent(env_id) if latent else gym.make(env_id)
+
+    env = make()
+    for other in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env), make()):
+        check_environments_match(env, other, num_steps=3 if latent else 30, seed=7)
 
 
 @pytest.mark.parametrize("latent_id", LATENT_IDS)
@@ -110,8 +119,9 @@ def test_the_vector_form_pickles_and_copies(latent_id):
 @pytest.mark.parametrize("task_id", FIRST_OF_FAMILY)
 def test_a_pickled_or_copied_vector_form_steps_identically(task_id):
     """The vector form's state is that of every latent id: one id per family steps."""
-    envs = gym.make_vec(f"latent_envs/Latent{task_id.split('/')[1]}", num_envs=2)
-    actions = np.random.default_rng(0).uniform(-1, 1, envs.action_space.shape).astype(np.float32)
+    envs = gym.make_vec(latent_envs.find_task(task_id).latent_env_id, num_envs=2)
+    actions = QUICK_CARS if task_id == MOUNTAIN_CAR else np.random.default_rng(0).uniform(
+        -1, 1, envs.action_space.shape).astype(np.float32)
     results = []
     for e in (envs, pickle.loads(pickle.dumps(envs)), copy.deepcopy(envs)):
         e.reset(seed=5)
@@ -238,7 +248,7 @@ def test_rgb_array_shows_the_start_then_the_last_episodes_final_frame(pygame_ren
     plain.reset(seed=3)
     start = env.render()
     assert start.dtype == np.uint8 and start.ndim == 3 and np.array_equal(start, plain.render())
-    info = env.step(np.array([0.5, -0.5], dtype=np.float32))[4]
+    info = env.step(QUICK_CARS[0])[4]
     final = replay_final_frame(plain, env.unwrapped.decoder, info["latent_code"], info["episode_seed"])
     assert np.array_equal(env.render(), final) and np.array_equal(env.render(), final)
 
@@ -270,7 +280,7 @@ def test_the_vector_form_renders_every_sub_env_as_sync_vector_env(pygame_renders
     envs = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode="rgb_array")
     sync = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, vectorization_mode="sync", render_mode="rgb_array")
     fast = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2)
-    actions = np.array([[0.9, 0.1], [-0.4, 0.7]], dtype=np.float32)
+    actions = QUICK_CARS
     for e in (envs, sync, fast):
         e.reset(seed=8)
     assert all(np.array_equal(a, b) for a, b in zip(envs.render(), sync.render(), strict=True))
@@ -287,6 +297,8 @@ def test_unsupported_render_modes_are_refused_clearly():
         LatentActionEnv(MOUNTAIN_CAR, "mountaincar-medium-2d", render_mode="human")
     with pytest.raises(ValueError, match="task env must be made with render_mode='rgb_array'"):
         LatentActionEnv(gym.make(MOUNTAIN_CAR), "mountaincar-medium-2d", render_mode="rgb_array")
+    with pytest.raises(ValueError, match="render_mode must be None or one of"):
+        gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode="human")
     env = LatentActionEnv(MOUNTAIN_CAR, "mountaincar-medium-2d", render_mode="rgb_array")
     with pytest.raises(gym.error.ResetNeeded):
         env.render()

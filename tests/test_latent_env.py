@@ -1,9 +1,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import latent_envs
 from latent_envs import LatentActionEnv, LatentVectorEnv, load_decoder
@@ -17,14 +15,6 @@ def test_every_task_has_a_latent_twin_with_its_familys_bundled_decoder():
         assert spec.kwargs["env"] == task_id
         assert spec.kwargs["decoder"] in latent_envs.list_pretrained()
         assert spec.vector_entry_point is not None
-
-
-@pytest.mark.parametrize("latent_id", ["latent_envs/LatentMountainCarLeft-v0", "latent_envs/LatentReacherSpeed-v0",
-                                       "latent_envs/LatentHopperJump-v0"])
-def test_env_checkers_pass_on_latent_ids(latent_id):
-    env = gym.make(latent_id).unwrapped
-    gym_check_env(env, skip_render_check=True)
-    sb3_check_env(env)
 
 
 def test_step_types_and_info():
