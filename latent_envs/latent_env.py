@@ -202,7 +202,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": self.env.metadata.get("render_fps", 30)}
         self.render_mode = render_mode
         self._pending_seed: int | None = None
-        self._frames: list[np.ndarray] | None = None  # those not yet returned (rgb_array_list); None until reset
+        self._frames: list[np.ndarray] = []  # rgb_array_list: the frames no render() returned yet
         self._at_start = False  # whether the task env shows the start of the next step's first episode
 
     @property
@@ -240,8 +240,6 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
             return None
-        if self._frames is None:
-            raise gym.error.ResetNeeded("call reset() before render()")
         if self.render_mode == "rgb_array":  # the task env is where the last episode ended, or at the start
             return self.env.render()
         frames, self._frames = self._frames, []
@@ -253,7 +251,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     def _show_start(self, seed: int) -> None:
         """Put the task env at the start of the episode ``seed`` (and record its frame)."""
         self.env.reset(seed=seed)
-        self._frames = []
+        self._frames.clear()
         self._record()
         self._at_start = True
 

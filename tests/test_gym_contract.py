@@ -175,7 +175,7 @@ ASYNC_SCRIPT = textwrap.dedent("""
     env.reset(seed=0)
     env.step(np.zeros(2, dtype=np.float32))
     for env_id in sys.argv[1:]:
-        envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="async")
+        envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="async", vector_kwargs={"context": "fork"})
         envs.reset(seed=0)
         envs.step(envs.action_space.sample())
         envs.close()
