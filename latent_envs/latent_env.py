@@ -41,9 +41,9 @@ frames of the step's episodes, each from its start, that no earlier ``render()``
 records the behaviour a code decodes to (every frame is kept: a 1000-step MuJoCo episode at
 480x480 is 0.7 GB). After ``reset``, both show the start of the next step's first episode. Only
 with a render mode is the task env made with ``render_mode="rgb_array"``. The vector form renders
-as ``SyncVectorEnv`` does, a tuple of one render per sub-env: each step replays every sub-env's
-episodes in a rendering single env. MuJoCo renders offscreen: without a display, set
-``MUJOCO_GL=egl`` (or ``osmesa``).
+as ``SyncVectorEnv`` does, a tuple of one render per sub-env, replaying every sub-env's episodes
+in a rendering single env (with ``rgb_array``, when ``render()`` asks). MuJoCo renders
+offscreen: without a display, set ``MUJOCO_GL=egl`` (or ``osmesa``).
 
 ## Info
 ``latent_code`` (the code decoded, after mapping and clipping), ``clipped``, ``episode_seed``,
@@ -321,7 +321,8 @@ class LatentVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "render_fps": single.metadata.get("render_fps", 30)}
         single.close()
         self.render_mode = render_mode
-        # Rendering replays each sub-env's episodes in a rendering single env.
+        # Rendering replays each sub-env's episodes in a rendering single env (rgb_array: at render()).
+        self._unplayed: list[tuple[np.ndarray, int]] = []
         self._views = [
             LatentActionEnv(spec.env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode)
             for _ in range(num_envs)
@@ -359,6 +360,7 @@ class LatentVectorEnv(VectorEnv):
             if s is not None:
                 self._rngs[i] = np.random.default_rng(s)  # what gym.Env.reset(seed=s) does
             self._pending[i] = s
+        self._unplayed = []
         for view, pending, rng in zip(self._views, self._pending, self._rngs, strict=False):
             view._show_start(_next_seed(pending, rng, self.episodes, peek=True))
         return np.zeros((self.num_envs, 1), dtype=np.float32), {}
@@ -393,8 +395,10 @@ class LatentVectorEnv(VectorEnv):
                 "task_returns": {t: float(result.returns[t][i].mean()) for t in result.tasks},
             }
             infos = self._add_info(infos, {"final_obs": _OBS.copy(), "final_info": info}, i)
-        for view, code, seed in zip(self._views, codes, seeds, strict=False):
-            view._play(code, int(seed))
+        if self._views:
+            self._unplayed = [(code, int(seed)) for code, seed in zip(codes, seeds, strict=True)]
+            if self.render_mode == "rgb_array_list":
+                self._replay()
         return (obs, own.mean(axis=1), np.ones(self.num_envs, dtype=bool), np.zeros(self.num_envs, dtype=bool), infos)
 
     def render(self) -> tuple[np.ndarray | list[np.ndarray], ...] | None:
@@ -402,7 +406,13 @@ class LatentVectorEnv(VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make_vec")
             return None
+        self._replay()
         return tuple(view.render() for view in self._views)
+
+    def _replay(self) -> None:
+        for view, (code, seed) in zip(self._views, self._unplayed, strict=False):
+            view._play(code, seed)
+        self._unplayed = []
 
     def close_extras(self, **kwargs: Any) -> None:
         for view in self._views:

@@ -276,20 +276,33 @@ def test_rgb_array_list_returns_every_frame_once_and_changes_nothing_else(pygame
     assert len(start) == 1 and np.array_equal(start[0], plain.render())
 
 
-def test_the_vector_form_renders_every_sub_env_as_sync_vector_env(pygame_renders):
-    envs = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode="rgb_array")
-    sync = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, vectorization_mode="sync", render_mode="rgb_array")
+@pytest.mark.parametrize("mode", ["rgb_array", "rgb_array_list"])
+def test_the_vector_form_renders_every_sub_env_as_sync_vector_env(mode, pygame_renders):
+    envs = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode=mode)
+    sync = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, vectorization_mode="sync", render_mode=mode)
     fast = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2)
     actions = QUICK_CARS
     for e in (envs, sync, fast):
         e.reset(seed=8)
-    assert all(np.array_equal(a, b) for a, b in zip(envs.render(), sync.render(), strict=True))
+    assert data_equivalence(envs.render(), sync.render())
     rewards = envs.step(actions)[1]
     np.testing.assert_allclose(rewards, sync.step(actions)[1], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(rewards, fast.step(actions)[1])
-    assert len(envs.render()) == 2
-    assert all(np.array_equal(a, b) for a, b in zip(envs.render(), sync.render(), strict=True))
+    rendered = envs.render()
+    assert len(rendered) == 2 and data_equivalence(rendered, sync.render())
     envs.close()
+
+
+def test_the_vector_form_replays_for_rgb_array_only_when_rendering(monkeypatch, pygame_renders):
+    envs = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=8)
+    played, play = [], LatentActionEnv._play
+    monkeypatch.setattr(LatentActionEnv, "_play", lambda self, code, seed: played.append(seed) or play(self, code, seed))
+    envs.step(QUICK_CARS)
+    assert played == []
+    envs.render()
+    envs.render()
+    assert played == [8, 9]
 
 
 def test_unsupported_render_modes_are_refused_clearly():
