@@ -297,7 +297,7 @@ def test_the_vector_form_replays_for_rgb_array_only_when_rendering(monkeypatch, 
     envs = gym.make_vec(LATENT_MOUNTAIN_CAR, num_envs=2, render_mode="rgb_array")
     envs.reset(seed=8)
     played, play = [], LatentActionEnv._play
-    monkeypatch.setattr(LatentActionEnv, "_play", lambda self, code, seed: played.append(seed) or play(self, code, seed))
+    monkeypatch.setattr(LatentActionEnv, "_play", lambda env, code, seed: played.append(seed) or play(env, code, seed))
     envs.step(QUICK_CARS)
     assert played == []
     envs.render()
