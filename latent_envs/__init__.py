@@ -12,6 +12,7 @@ and its latent twin, whose action is a latent code of a bundled decoder::
 
     env = gym.make("latent_envs/LatentHopperJump-v0")           # one code per step
     envs = gym.make_vec("latent_envs/LatentHopperJump-v0", 64)  # 64 codes per batched rollout
+    env = gym.make("latent_envs/LatentHopperJump-v0", render_mode="rgb_array_list")  # each step's frames
 """
 
 from __future__ import annotations

@@ -54,18 +54,20 @@ def pygame_renders():
     pytest.importorskip("pygame", reason="Mountain Car renders with pygame (the render extra)")
 
 
-@pytest.fixture
-def mujoco_renders(monkeypatch):
+@pytest.fixture(scope="session")
+def mujoco_renders():
     """MuJoCo renders offscreen through EGL unless ``MUJOCO_GL`` names another backend."""
-    if "MUJOCO_GL" not in os.environ:
-        monkeypatch.setenv("MUJOCO_GL", "egl")
-    try:
-        env = gym.make("latent_envs/ReacherSpeed-v0", render_mode="rgb_array")
-        env.reset(seed=0)
-        env.render()
-        env.close()
-    except Exception as error:  # no OpenGL backend on this machine
-        pytest.skip(f"MuJoCo cannot render offscreen with MUJOCO_GL={os.environ['MUJOCO_GL']}: {error!r}")
+    with pytest.MonkeyPatch.context() as patch:
+        if "MUJOCO_GL" not in os.environ:
+            patch.setenv("MUJOCO_GL", "egl")
+        try:
+            env = gym.make("latent_envs/ReacherSpeed-v0", render_mode="rgb_array")
+            env.reset(seed=0)
+            env.render()
+            env.close()
+        except Exception as error:  # no OpenGL backend on this machine
+            pytest.skip(f"MuJoCo cannot render offscreen with MUJOCO_GL={os.environ['MUJOCO_GL']}: {error!r}")
+        yield
 
 
 # -- checkers -----------------------------------------------------------------------------------
@@ -78,7 +80,8 @@ def test_checkers_pass_on_every_latent_id(latent_id, no_warnings):
 
 @pytest.mark.parametrize("env_id", FIRST_OF_FAMILY + [latent_envs.find_task(t).latent_env_id
                                                       for t in FIRST_OF_FAMILY[:3]])  # HalfCheetah's: 1000 steps
-def test_render_checks_pass_with_rgb_array(env_id, pygame_renders, mujoco_renders, no_warnings):
+def test_render_checks_pass_with_rgb_array(env_id, request, no_warnings):
+    request.getfixturevalue("pygame_renders" if "MountainCar" in env_id else "mujoco_renders")
     env = gym.make(env_id, render_mode="rgb_array")
     if env_id in LATENT_IDS:  # every declared mode too: the latent ids declare only array modes
         gym_check_env(env.unwrapped)
