@@ -232,7 +232,7 @@ def test_the_task_env_renders_only_when_rendering_is_asked_for(pygame_renders):
         assert env.render() is None
 
 
-def test_rgb_array_draws_only_when_asked_as_sb3s_make_vec_env_asks_for_it(monkeypatch):
+def test_rgb_array_draws_only_when_asked_as_sb3s_make_vec_env_asks_for_it(monkeypatch, no_warnings):
     from stable_baselines3.common.env_util import make_vec_env
 
     env = make_vec_env(LATENT_MOUNTAIN_CAR, n_envs=1).envs[0].unwrapped  # SB3 makes it with render_mode="rgb_array"
@@ -277,6 +277,14 @@ def test_rgb_array_list_returns_every_frame_once_and_changes_nothing_else(pygame
     seed = listed.step(action)[4]["episode_seed"]
     plain.reset(seed=seed)
     assert len(start) == 1 and np.array_equal(start[0], plain.render())
+
+
+@pytest.mark.parametrize("latent_id", [LATENT_MOUNTAIN_CAR, "latent_envs/LatentReacherSpeed-v0"])
+def test_two_envs_of_an_id_render_alike(latent_id, request):
+    """Gymnasium's check compares single frames (it cannot compare lists of them)."""
+    request.getfixturevalue("pygame_renders" if "MountainCar" in latent_id else "mujoco_renders")
+    check_environments_match(short_latent(latent_id, render_mode="rgb_array"),
+                             short_latent(latent_id, render_mode="rgb_array"), num_steps=2)
 
 
 @pytest.mark.parametrize("mode", ["rgb_array", "rgb_array_list"])
