@@ -22,7 +22,10 @@ from typing import Any
 import numpy as np
 
 NAMESPACE = "latent_envs"
-FAMILY_NAMES = ("mountaincar", "reacher", "hopper", "halfcheetah")
+#: every family of the catalogue: one ``tasks/<name>.json`` each, in alphabetical order
+FAMILY_NAMES: tuple[str, ...] = tuple(sorted(
+    entry.name.removesuffix(".json") for entry in resources.files("latent_envs.tasks").iterdir()
+    if entry.name.endswith(".json")))
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class FamilySpec:
 
     name: str
     title: str
+    module: str  #: the module that defines the family's code (:class:`latent_envs.envs.FamilyModule`)
     base_env: str
     max_episode_steps: int
     observation_low: np.ndarray
@@ -133,6 +137,7 @@ def load_family(name: str) -> FamilySpec:
     return FamilySpec(
         name=name,
         title=raw["title"],
+        module=raw["module"],
         base_env=raw["base_env"],
         max_episode_steps=int(raw["max_episode_steps"]),
         observation_low=low,

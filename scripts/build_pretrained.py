@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import time
@@ -28,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from latent_envs import Decoder, PolicyDataset, pretrain  # noqa: E402
+from latent_envs import Decoder, PolicyDataset, load_family, pretrain  # noqa: E402
 from latent_envs._io import atomic_write  # noqa: E402
 from latent_envs.autoencoder import TrainConfig  # noqa: E402
 from latent_envs.latent_space import dataset_returns, evaluate_latent  # noqa: E402
@@ -185,9 +186,8 @@ def _bytes(size: int) -> str:
 
 
 def _title(family: str) -> str:
-    return {"mountaincar": "MountainCar", "reacher": "Reacher", "hopper": "Hopper", "halfcheetah": "HalfCheetah"}[
-        family
-    ]
+    """The prefix the family's task ids share, e.g. ``MountainCar``."""
+    return os.path.commonprefix(list(load_family(family).tasks))
 
 
 def main() -> None:

@@ -1,37 +1,49 @@
-"""The task environments, one module per family, and their registration with Gymnasium."""
+"""The task environments, one module per family, and their registration with Gymnasium.
+
+A family's module (named by its catalogue entry's ``module``) is a :class:`FamilyModule`: it
+defines ``ENV``, its Gymnasium env class, and ``simulator(capacity, threads)``, its batched
+simulator for the engine. Nothing outside a family's module and its catalogue file names it.
+"""
 
 from __future__ import annotations
+
+import functools
+import importlib
+from typing import Protocol, cast
 
 import gymnasium as gym
 
 from ..catalogue import FAMILY_NAMES, load_family
 from .base import Simulator, Task
-from .half_cheetah import HalfCheetahTaskEnv
-from .hopper import HopperTaskEnv
-from .mountain_car import MountainCarEnv, MountainCarSimulator
-from .mujoco import MujocoSimulator, MujocoTaskEnv
-from .reacher import ReacherTaskEnv
-
-ENV_CLASSES: dict[str, type[gym.Env]] = {
-    "mountaincar": MountainCarEnv,
-    "reacher": ReacherTaskEnv,
-    "hopper": HopperTaskEnv,
-    "halfcheetah": HalfCheetahTaskEnv,
-}
 
 
-def make_simulator(family: str, capacity: int, threads: int = 0) -> Simulator:
+class FamilyModule(Protocol):
+    """What a family's module defines."""
+
+    #: the Gymnasium env: ``ENV(task=<task id>, render_mode=...)``
+    ENV: type[gym.Env]
+
+    @staticmethod
+    def simulator(capacity: int, threads: int) -> Simulator:
+        """``capacity`` episode slots stepped together, on at most ``threads`` threads."""
+
+
+@functools.cache
+def family_module(family: str) -> FamilyModule:
+    """The (imported) module that defines ``family``'s env and simulator."""
+    return cast(FamilyModule, importlib.import_module(load_family(family).module))
+
+
+def make_simulator(family: str, capacity: int, threads: int = 1) -> Simulator:
     """A batched simulator of ``family`` for up to ``capacity`` episodes at once."""
-    if family == "mountaincar":
-        return MountainCarSimulator(capacity)
-    return MujocoSimulator(ENV_CLASSES[family], capacity, threads)
+    return family_module(family).simulator(capacity, threads)
 
 
 def register_tasks() -> None:
     """Register every catalogue task as ``latent_envs/<Task>-v0`` and its latent twin
     ``latent_envs/Latent<Task>-v0`` (decoder: the family's bundled one; idempotent)."""
     for family in FAMILY_NAMES:
-        env_cls = ENV_CLASSES[family]
+        env_cls = family_module(family).ENV
         spec = load_family(family)
         for task in spec.tasks.values():
             if task.env_id not in gym.registry:
@@ -50,7 +62,4 @@ def register_tasks() -> None:
                 )
 
 
-__all__ = [
-    "ENV_CLASSES", "HalfCheetahTaskEnv", "HopperTaskEnv", "MountainCarEnv", "MujocoSimulator",
-    "MujocoTaskEnv", "ReacherTaskEnv", "Simulator", "Task", "make_simulator", "register_tasks",
-]
+__all__ = ["FamilyModule", "Simulator", "Task", "family_module", "make_simulator", "register_tasks"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -9,7 +10,7 @@ import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
 from ..rewards import Features
-from .mujoco import Memory, MujocoTaskEnv, State
+from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 
 TURN = 2 * np.pi
 
@@ -83,3 +84,8 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
             "back_turns": np.maximum(memory["back_turns"], back),
         }
         return features, memory
+
+
+ENV = HalfCheetahTaskEnv
+#: ``simulator(capacity, threads)``: episodes of this family on one ``mujoco.batch.Batch``
+simulator = functools.partial(MujocoSimulator, HalfCheetahTaskEnv)

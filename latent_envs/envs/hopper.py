@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -9,7 +10,7 @@ import numpy as np
 from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 
 from ..rewards import Features
-from .mujoco import Memory, MujocoTaskEnv, State
+from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 
 
 class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
@@ -79,3 +80,8 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
             "unhealthy": ~healthy,
         }
         return features, memory
+
+
+ENV = HopperTaskEnv
+#: ``simulator(capacity, threads)``: episodes of this family on one ``mujoco.batch.Batch``
+simulator = functools.partial(MujocoSimulator, HopperTaskEnv)

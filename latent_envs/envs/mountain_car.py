@@ -164,3 +164,11 @@ class MountainCarSimulator(Simulator):
             self._fresh[slots] = False
         self._position[slots], self._velocity[slots] = position, velocity
         return measure(position, velocity, action, self._params)
+
+
+ENV = MountainCarEnv
+
+
+def simulator(capacity: int, threads: int = 1) -> MountainCarSimulator:
+    """``capacity`` cars stepped by :func:`dynamics` (numpy on one thread: ``threads`` is unused)."""
+    return MountainCarSimulator(capacity)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -10,7 +11,7 @@ import numpy as np
 from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
 from ..rewards import Features
-from .mujoco import Memory, MujocoTaskEnv, State
+from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 
 
 class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
@@ -96,3 +97,8 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
             "tangential_velocity": (rx * vy - ry * vx) / radius,
         }
         return features, memory
+
+
+ENV = ReacherTaskEnv
+#: ``simulator(capacity, threads)``: episodes of this family on one ``mujoco.batch.Batch``
+simulator = functools.partial(MujocoSimulator, ReacherTaskEnv)
