@@ -160,15 +160,39 @@ def all_tasks() -> dict[str, TaskSpec]:
     return {tid: task for fam in FAMILY_NAMES for tid, task in load_family(fam).tasks.items()}
 
 
+def parse_task_id(env_id: str) -> tuple[str, bool]:
+    """``(task id, latent)`` of an id as Gymnasium spells it, with Gymnasium's ``parse_env_id``.
+
+    ``"HopperJump-v0"``, ``"latent_envs/HopperJump-v0"`` and ``"latent_envs:latent_envs/HopperJump-v0"``
+    (a module to import first, as ``gym.make`` takes it) give ``("HopperJump-v0", False)``; the
+    latent twin ``"latent_envs/LatentHopperJump-v0"`` gives ``("HopperJump-v0", True)``. The
+    task is not looked up (:func:`find_task` does).
+    """
+    from gymnasium.envs.registration import parse_env_id
+
+    try:
+        namespace, name, version = parse_env_id(env_id.rpartition(":")[2])
+    except Exception:  # gymnasium.error.Error: not an id at all
+        raise ValueError(f"{env_id!r} is not a task id such as 'latent_envs/HopperJump-v0'") from None
+    if namespace not in (None, NAMESPACE) or version is None:
+        raise ValueError(f"{env_id!r} is not a {NAMESPACE} task id such as '{NAMESPACE}/HopperJump-v0'")
+    latent = name.startswith("Latent") and f"{name}-v{version}" not in all_tasks()
+    return f"{name.removeprefix('Latent') if latent else name}-v{version}", latent
+
+
 def find_task(task_id: str) -> TaskSpec:
     """Look a task up by ``"HopperJump-v0"``, ``"latent_envs/HopperJump-v0"`` or
-    ``"latent_envs:latent_envs/HopperJump-v0"``."""
-    short = task_id.split(":")[-1].removeprefix(f"{NAMESPACE}/")
+    ``"latent_envs:latent_envs/HopperJump-v0"`` (see :func:`parse_task_id`)."""
     tasks = all_tasks()
-    if short not in tasks:
+    try:
+        short, latent = parse_task_id(task_id)
+    except ValueError:
+        short, latent = task_id, False
+    if latent or short not in tasks:
         import difflib
 
-        close = difflib.get_close_matches(short, tasks, n=3)
+        close = [short] if latent and short in tasks else difflib.get_close_matches(short, tasks, n=3)
         hint = f" Did you mean {', '.join(close)}?" if close else ""
-        raise ValueError(f"unknown task {task_id!r}.{hint} See latent_envs.list_tasks().")
+        kind = "a latent task id where a task id is wanted" if latent and short in tasks else "unknown task"
+        raise ValueError(f"{kind} {task_id!r}.{hint} See latent_envs.list_tasks().")
     return tasks[short]

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .catalogue import load_family
+from .catalogue import load_family, parse_task_id
 from .envs import Task, make_simulator
 from .envs.base import Simulator
 from .policies import MLPPolicyFamily, policy_family
@@ -47,8 +47,11 @@ class _ByTask(dict):
     ``latent_envs:latent_envs/<id>``."""
 
     def __missing__(self, key: str) -> np.ndarray:
-        short = key.split(":")[-1].removeprefix("latent_envs/") if isinstance(key, str) else key
-        if short == key or short not in self:
+        try:
+            short, latent = parse_task_id(key)
+        except (TypeError, ValueError):
+            raise KeyError(key) from None
+        if latent or short == key or short not in self:
             raise KeyError(key)
         return self[short]
 

@@ -532,3 +532,22 @@ def test_halfcheetah_positive_pitch_is_nose_down():
     head = u.model.geom("head").id
     assert u.data.xmat[torso].reshape(3, 3)[2, 0] < -0.4  # torso x axis (forward) points down
     assert u.data.geom_xpos[head][2] < u.data.xpos[torso][2]
+
+
+def test_one_parser_reads_every_spelling_of_a_task_id():
+    from latent_envs.catalogue import parse_task_id
+
+    for spelling in ("HopperJump-v0", "latent_envs/HopperJump-v0", "latent_envs:latent_envs/HopperJump-v0"):
+        assert parse_task_id(spelling) == ("HopperJump-v0", False)
+        assert latent_envs.find_task(spelling).id == "HopperJump-v0"
+    for spelling in ("latent_envs/LatentHopperJump-v0", "latent_envs:latent_envs/LatentHopperJump-v0"):
+        assert parse_task_id(spelling) == ("HopperJump-v0", True)
+    with pytest.raises(ValueError, match="a latent task id where a task id is wanted .* Did you mean HopperJump-v0?"):
+        latent_envs.find_task("latent_envs/LatentHopperJump-v0")
+    for bad in ("other_ns/HopperJump-v0", "HopperJump", "no spaces-v0"):
+        with pytest.raises(ValueError):
+            parse_task_id(bad)
+    result = latent_envs.evaluate("HopperJump-v0", latent_envs.policy_family("hopper", "small").init(0, range(1)))
+    assert result.returns["latent_envs:latent_envs/HopperJump-v0"] is result.returns["HopperJump-v0"]
+    with pytest.raises(KeyError):
+        result.returns["latent_envs/LatentHopperJump-v0"]
