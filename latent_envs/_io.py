@@ -1,20 +1,36 @@
-"""Atomic file writes: a reader never sees a half-written file, a crash never loses the old one."""
+"""Safe file writes: atomic replacement, and an exclusive lock on a run folder.
+
+A reader never sees a half-written file, a crash never loses the old one, and two processes
+never write into the same run folder at once.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+#: the lock file of a run folder; it holds the pid of the process that holds the lock
+LOCK_NAME = ".latent-envs.lock"
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
-    """Call ``write(tmp_path)``, then move the temporary file onto ``path``."""
+    """Call ``write(tmp_path)``, then move the temporary file onto ``path``.
+
+    The temporary file ``.<name>.XXXX.tmp`` is flock-ed while it is written, so that the
+    temporary files that killed writes of the same target left behind (unlocked) are removed
+    here, and those of a write in progress are not.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    prefix = f".{path.name}."
+    _remove_stale(path.parent, prefix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
     try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file normal permissions
         os.replace(tmp, path)
@@ -22,10 +38,55 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    finally:
+        os.close(fd)
     return path
+
+
+def _remove_stale(folder: Path, prefix: str) -> None:
+    for tmp in folder.glob(f"{prefix}*.tmp"):
+        try:
+            fd = os.open(tmp, os.O_RDONLY)
+        except OSError:
+            continue  # renamed or removed meanwhile
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # a write in progress holds it
+        finally:
+            os.close(fd)
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@contextlib.contextmanager
+def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
+    """Hold an exclusive lock on run folder ``folder`` (created if missing) while the block runs.
+
+    A ValueError naming the folder and the holder's pid if another process holds it, or if
+    the folder cannot be created or written.
+    """
+    folder = Path(folder)
+    lock = folder / LOCK_NAME
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as error:
+        raise ValueError(f"cannot write into the output folder {folder}: {error.strerror or error}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise ValueError(f"{folder} is in use by another latent-envs process (pid {holder}); "
+                             "wait for it to end or use another output folder") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)

@@ -18,12 +18,15 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 
@@ -132,6 +135,108 @@ def _dataset_key(dataset: PolicyDataset) -> list:
     return [dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k, len(dataset)]
 
 
+#: the format tag of a training checkpoint: tensors in safetensors, the rest as JSON in its metadata
+CHECKPOINT_FORMAT = "latent-envs-checkpoint/1"
+
+
+def resolve_config(config: TrainConfig, family: str) -> TrainConfig:
+    """``config`` with its learning rate resolved (the family's catalogue rate if ``lr`` is None)."""
+    return config if config.lr is not None else replace(config, lr=load_family(family).autoencoder_lr)
+
+
+def read_checkpoint(
+    path: str | os.PathLike, config: TrainConfig, dataset: PolicyDataset
+) -> tuple[dict[str, torch.Tensor], dict]:
+    """:func:`load_checkpoint`, checked to be of ``dataset`` and of ``config`` (resolved) up to
+    its ``epochs``: a run may be resumed to more epochs."""
+    tensors, meta = load_checkpoint(path)
+    found = {k: v for k, v in meta["config"].items() if k != "epochs"}
+    wanted = {k: v for k, v in asdict(config).items() if k != "epochs"}
+    diff = [f"{k} {found.get(k)!r}, not {v!r}" for k, v in wanted.items() if found.get(k) != v]
+    if meta["dataset"] != _dataset_key(dataset):
+        diff.append(f"dataset {meta['dataset']}, not {_dataset_key(dataset)}")
+    if diff:
+        raise ValueError(f"{path}: checkpoint of another configuration or dataset ({'; '.join(diff)}); "
+                         "use a fresh output folder")
+    return tensors, meta
+
+
+def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k.removeprefix(prefix): v for k, v in tensors.items() if k.startswith(prefix)}
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.ReduceLROnPlateau,
+    gen: torch.Generator,
+    history: list[dict[str, float]],
+    best_state: dict[str, torch.Tensor],
+    extra: dict,
+) -> None:
+    """Write the training state atomically as one safetensors file: the tensors (model, best
+    model, Adam moments, random generator states) as tensors, the rest (``history``, the
+    optimizer's and scheduler's settings and counters, ``extra``) as JSON in its metadata."""
+    opt = optimizer.state_dict()
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    tensors.update({f"best.{k}": v for k, v in best_state.items()})
+    tensors.update({f"optimizer.{i}.{k}": v for i, state in opt["state"].items() for k, v in state.items()})
+    tensors.update(generator=gen.get_state(), torch_rng=torch.get_rng_state())
+    tensors = {k: v.detach().clone().contiguous() for k, v in tensors.items()}
+    meta = {"format": CHECKPOINT_FORMAT, "history": history, "param_groups": opt["param_groups"],
+            "optimizer_state": {str(i): sorted(state) for i, state in opt["state"].items()},
+            "scheduler": scheduler.state_dict(), **extra}
+    metadata = {"state": json.dumps(meta)}
+    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata=metadata))
+
+
+def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
+    """``(tensors, state)`` of a :func:`save_checkpoint` file; a ValueError naming ``path`` if it
+    is not one (truncated, garbage, another format)."""
+    path = Path(path)
+    try:
+        tensors = load_file(path)
+        with safe_open(path, "pt") as f:
+            meta = json.loads((f.metadata() or {})["state"])
+    except (SafetensorError, OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{path}: not a readable latent-envs training checkpoint ({error})") from None
+    required = ("history", "param_groups", "optimizer_state", "scheduler", "config", "dataset")
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT or any(k not in meta for k in required):
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    if not isinstance(meta["config"], dict) or not isinstance(meta["history"], list):
+        raise ValueError(f"{path}: malformed checkpoint (config or history)")
+    return tensors, meta
+
+
+def _restore(
+    path: Path,
+    tensors: dict[str, torch.Tensor],
+    meta: dict,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.ReduceLROnPlateau,
+    gen: torch.Generator,
+) -> tuple[list[dict[str, float]], dict[str, torch.Tensor]]:
+    """Load a :func:`load_checkpoint` state into the training objects; return its history and
+    best model state."""
+    try:
+        model.load_state_dict(_prefixed(tensors, "model."))
+        shapes = {k: v.shape for k, v in model.state_dict().items()}
+        best = _prefixed(tensors, "best.")
+        if {k: v.shape for k, v in best.items()} != shapes:
+            raise ValueError("the best model's tensors differ from the model's")
+        state = {int(i): {k: tensors[f"optimizer.{i}.{k}"] for k in names}
+                 for i, names in meta["optimizer_state"].items()}
+        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+        scheduler.load_state_dict(meta["scheduler"])
+        gen.set_state(tensors["generator"])
+        torch.set_rng_state(tensors["torch_rng"])
+    except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as error:
+        raise ValueError(f"{path}: checkpoint does not match this model or optimizer ({error})") from None
+    return meta["history"], best
+
+
 def train_autoencoder(
     dataset: PolicyDataset,
     config: TrainConfig = TrainConfig(),
@@ -145,8 +250,7 @@ def train_autoencoder(
     The result's ``config`` holds the learning rate used (the family's if ``config.lr`` is None).
     """
     family = dataset.policy_family
-    if config.lr is None:
-        config = replace(config, lr=load_family(dataset.family).autoencoder_lr)
+    config = resolve_config(config, dataset.family)
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     params = torch.from_numpy(dataset.params())
@@ -172,15 +276,8 @@ def train_autoencoder(
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     path = Path(checkpoint) if checkpoint is not None else None
     if path is not None and path.exists():
-        state = torch.load(path, weights_only=False)
-        if state["config"] != asdict(config) or state["dataset"] != _dataset_key(dataset):
-            raise ValueError(f"{path}: checkpoint of another configuration or dataset; use a fresh output folder")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        history, best_state = state["history"], state["best"]
+        tensors, meta = read_checkpoint(path, config, dataset)
+        history, best_state = _restore(path, tensors, meta, model, optimizer, scheduler, gen)
     done = 0
     with tqdm(
         total=config.epochs,
@@ -223,18 +320,8 @@ def train_autoencoder(
                 }
             )
             if path is not None:
-                state = {
-                    "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "generator": gen.get_state(),
-                    "torch_rng": torch.get_rng_state(),
-                    "history": history,
-                    "best": best_state,
-                    "config": asdict(config),
-                    "dataset": _dataset_key(dataset),
-                }
-                atomic_write(path, lambda tmp, state=state: torch.save(state, tmp))
+                save_checkpoint(path, model, optimizer, scheduler, gen, history, best_state,
+                                {"config": asdict(config), "dataset": _dataset_key(dataset)})
             done += 1
             bar.update()
             bar.set_postfix(train=f"{total / count:.4f}", holdout=f"{hold:.4f}")

@@ -88,6 +88,16 @@ class PolicyDataset:
         return dataset
 
 
+def check_recipe(n: int, keep: float, k: int) -> None:
+    """A ValueError unless ``n`` policies, a kept fraction ``keep`` and ``k`` neighbours make a dataset."""
+    if not 0 < keep <= 1:
+        raise ValueError(f"keep must be in (0, 1], got {keep}")
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    if not isinstance(n, int) or n <= k:
+        raise ValueError(f"n must be an integer above k = {k}, got {n!r}")
+
+
 def generate_dataset(
     family: str,
     size: str = "medium",
@@ -103,10 +113,7 @@ def generate_dataset(
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
     between the policies' actions on the family's probe states (exact kNN).
     """
-    if not 0 < keep <= 1:
-        raise ValueError(f"keep must be in (0, 1], got {keep}")
-    if n <= k:
-        raise ValueError(f"n must exceed k = {k}, got {n}")
+    check_recipe(n, keep, k)
     fam = policy_family(family, size)
     states = probe_states(family)
     timings = {}

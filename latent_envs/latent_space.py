@@ -10,6 +10,7 @@ dataset bounds averaged over their seeds.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,8 +93,11 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
     tasks = list(load_family(dataset.family).tasks)
     path = Path(cache) if cache is not None else None
     if path is not None and path.exists():
-        with np.load(path) as f:
-            found = {k: f[k] for k in f.files}
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                found = {k: f[k] for k in f.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            raise ValueError(f"{path}: not a readable returns cache ({error})") from None
         if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
             raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
         return found

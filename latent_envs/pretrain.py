@@ -1,14 +1,19 @@
 """The unsupervised pipeline in one call: generate + filter a dataset, train, save a decoder.
 
-``pretrain(out=DIR)`` writes ``DIR/dataset.npz`` (the recipe), ``DIR/checkpoint.pt`` (every
-epoch), then the decoder of the last epoch (``DIR/decoder.*``, the paper's) and the decoder of
-the best hold-out epoch (``DIR/best/decoder.*``). Called again on the same folder it resumes:
-the dataset is reused and training continues from its last checkpoint.
+``pretrain(out=DIR)`` writes ``DIR/dataset.npz`` (the recipe), ``DIR/checkpoint.safetensors``
+(every epoch; tensors and JSON, no pickle), then the decoder of the last epoch (``DIR/decoder.*``,
+the paper's) and the decoder of the best hold-out epoch (``DIR/best/decoder.*``). Called again
+on the same folder it resumes: the dataset is reused and training continues from its last
+checkpoint, to more epochs if asked. A finished run (its decoders written for the checkpoint's
+last epoch, at least the epochs asked) is left untouched, cards included (e.g. the recovery
+``latent-envs evaluate`` recorded); a run extended to more epochs writes new decoders, whose
+cards hold no recovery until evaluated again. The folder is locked while a run writes into it.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import os
 import time
 from dataclasses import asdict, replace
@@ -17,9 +22,15 @@ from pathlib import Path
 import torch
 
 from . import __version__
-from .autoencoder import TrainConfig, TrainResult, train_autoencoder
-from .dataset import PolicyDataset, generate_dataset
-from .decoder import DEFAULT_BOX, Decoder
+from ._io import run_lock
+from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
+from .dataset import PolicyDataset, check_recipe, generate_dataset
+from .decoder import CARD, DEFAULT_BOX, Decoder
+from .policies import policy_family
+
+CHECKPOINT = "checkpoint.safetensors"
+#: the pickle checkpoint of latent-envs 0.1, never loaded
+LEGACY_CHECKPOINT = "checkpoint.pt"
 
 
 def pretrain(
@@ -40,27 +51,60 @@ def pretrain(
     always come from the arguments of the same name.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed)
-    timings: dict[str, float] = {}
-    data_path = out / "dataset.npz"
-    if data_path.exists():
-        dataset = PolicyDataset.load(data_path)
+    config = resolve_config(replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed), env)
+    if config.epochs < 1:
+        raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
+    policy_family(env, size)  # a ValueError for an unknown family or size
+    check_recipe(n, keep, k)
+    with run_lock(out):
+        if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
+            raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
+                             "(unsafe); remove it to train afresh, or use another --out")
+        dataset = _dataset(out / "dataset.npz", env, size, n, seed, keep, k, progress)
+        if finished_run(out, config.epochs) is not None:
+            read_checkpoint(out / CHECKPOINT, config, dataset)  # a ValueError if of other settings
+            return Decoder.load(out)
+        start = time.perf_counter()
+        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress)
+        timings = {**dataset.timings, "train_this_run": time.perf_counter() - start}
+        final = _decoder(result, dataset, result.model.state_dict(), timings)
+        final.save(out)
+        _decoder(result, dataset, result.best_state, timings, best=True).save(out / "best")
+    return final
+
+
+def finished_run(out: str | os.PathLike, epochs: int) -> int | None:
+    """Epochs of the run in ``out`` if it is finished at ``epochs`` or more (its checkpoint holds
+    that many, and both decoders were written for its last epoch), else None."""
+    out = Path(out)
+    if not (out / CHECKPOINT).is_file():
+        return None
+    done = len(load_checkpoint(out / CHECKPOINT)[1]["history"])
+    written = all(_card_epochs(card) == done for card in (out / CARD, out / "best" / CARD))
+    return done if written and done >= max(epochs, 1) else None
+
+
+def _card_epochs(card: Path) -> int | None:
+    """Epochs in the history of decoder card ``card``; None if there is no readable one."""
+    try:
+        return len(json.loads(card.read_text())["history"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _dataset(path: Path, env: str, size: str, n: int, seed: int, keep: float, k: int,
+             progress: bool | None) -> PolicyDataset:
+    """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
+    if path.exists():
+        dataset = PolicyDataset.load(path)
         wanted = (env, size, seed, n, keep, k)
         found = (dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k)
         if found != wanted:
-            raise ValueError(f"{data_path} holds a dataset {found}, not {wanted}; use another --out")
-    else:
-        dataset = generate_dataset(env, size, n, seed, keep=keep, k=k, progress=progress)
-        dataset.save(data_path)
-    timings.update(dataset.timings)
-    start = time.perf_counter()
-    result = train_autoencoder(dataset, config, checkpoint=out / "checkpoint.pt", progress=progress)
-    timings["train_this_run"] = time.perf_counter() - start
-    final = _decoder(result, dataset, result.model.state_dict(), timings)
-    final.save(out)
-    _decoder(result, dataset, result.best_state, timings, best=True).save(out / "best")
-    return final
+            raise ValueError(f"{path} holds a dataset {found}, not {wanted}; use another --out")
+        return dataset
+    dataset = generate_dataset(env, size, n, seed, keep=keep, k=k, progress=progress)
+    dataset.save(path)
+    return dataset
 
 
 def _decoder(result: TrainResult, dataset: PolicyDataset, state: dict[str, torch.Tensor],

@@ -21,6 +21,7 @@ from latent_envs.autoencoder import (
     TrainConfig,
     behaviour_loss,
     behaviour_loss_backward,
+    load_checkpoint,
     loss_chunk,
     train_autoencoder,
 )
@@ -338,18 +339,18 @@ def test_training_improves_behavioural_reconstruction(small_dataset):
 
 def test_training_resumes_to_the_same_model(small_dataset, tmp_path):
     config = TrainConfig(epochs=4, lr=3e-3, plateau_patience=0)  # the scheduler acts too
-    full = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "full.pt", progress=False)
-    part = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "part.pt", stop_after=2, progress=False)
+    full = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "full.st", progress=False)
+    part = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "part.st", stop_after=2, progress=False)
     assert len(part.history) == 2
     assert not all(torch.equal(v, full.model.state_dict()[k]) for k, v in part.model.state_dict().items())
-    resumed = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "part.pt", progress=False)
+    resumed = train_autoencoder(small_dataset, config, checkpoint=tmp_path / "part.st", progress=False)
     assert resumed.history == full.history and len(full.history) == 4
     for got, want in ((resumed.model.state_dict(), full.model.state_dict()), (resumed.best_state, full.best_state)):
         assert got.keys() == want.keys()
         for name in want:
             assert torch.equal(got[name], want[name]), name
     np.testing.assert_array_equal(resumed.train_rows, full.train_rows)
-    assert torch.load(tmp_path / "part.pt", weights_only=False)["history"] == full.history
+    assert load_checkpoint(tmp_path / "part.st")[1]["history"] == full.history
 
 
 @pytest.mark.parametrize("family", ["mountaincar", "hopper"])
@@ -365,18 +366,18 @@ def test_learning_rate_defaults_to_the_family_catalogue_rate(small_dataset, fami
 
 def test_checkpoint_of_another_configuration_is_refused(small_dataset, tmp_path):
     config = TrainConfig(epochs=2, lr=1e-4)
-    train_autoencoder(small_dataset, config, checkpoint=tmp_path / "c.pt", stop_after=1, progress=False)
+    train_autoencoder(small_dataset, config, checkpoint=tmp_path / "c.st", stop_after=1, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
-        train_autoencoder(small_dataset, replace(config, lr=1e-3), checkpoint=tmp_path / "c.pt", progress=False)
+        train_autoencoder(small_dataset, replace(config, lr=1e-3), checkpoint=tmp_path / "c.st", progress=False)
     other = replace(small_dataset, seed=1, indices=small_dataset.indices[:-1])
     with pytest.raises(ValueError, match="another configuration or dataset"):
-        train_autoencoder(other, config, checkpoint=tmp_path / "c.pt", progress=False)
+        train_autoencoder(other, config, checkpoint=tmp_path / "c.st", progress=False)
 
 
 # -- 6. decoders ----------------------------------------------------------------------------------
 def test_pretrain_writes_the_decoder_the_best_decoder_and_the_dataset(pretrained):
     out, decoder = pretrained
-    for name in (WEIGHTS, CARD, f"best/{WEIGHTS}", f"best/{CARD}", "dataset.npz", "checkpoint.pt"):
+    for name in (WEIGHTS, CARD, f"best/{WEIGHTS}", f"best/{CARD}", "dataset.npz", "checkpoint.safetensors"):
         assert (out / name).is_file(), name
     card = json.loads((out / CARD).read_text())
     assert (card["family"], card["size"], card["latent_dim"], card["num_params"]) == ("mountaincar", "small", 2, 17)
@@ -454,7 +455,7 @@ def test_decoder_load_errors(pretrained, tmp_path):
     copies = {}
     for name in ("json", "params", "weights", "nocard"):
         copies[name] = tmp_path / name
-        shutil.copytree(out, copies[name], ignore=shutil.ignore_patterns("best", "*.pt", "*.npz"))
+        shutil.copytree(out, copies[name], ignore=shutil.ignore_patterns("best", "checkpoint.*", "*.npz"))
     (copies["nocard"] / CARD).unlink()
     with pytest.raises(FileNotFoundError, match=CARD):
         Decoder.load(copies["nocard"])
@@ -484,11 +485,11 @@ def test_pretrain_resumes_and_refuses_other_arguments(pretrained, tmp_path):
     out, decoder = pretrained
     folder = tmp_path / "run"
     shutil.copytree(out, folder)
-    before = torch.load(folder / "checkpoint.pt", weights_only=False)
+    before = load_checkpoint(folder / "checkpoint.safetensors")[1]
     again = pretrain(
         "mountaincar", "small", n=300, latent_dim=2, seed=0, out=folder, config=TrainConfig(epochs=2), progress=False
     )
-    after = torch.load(folder / "checkpoint.pt", weights_only=False)
+    after = load_checkpoint(folder / "checkpoint.safetensors")[1]
     assert len(after["history"]) == len(before["history"]) == 2
     assert after["history"] == before["history"]
     for name, tensor in decoder_tensors(decoder).items():
