@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -33,15 +34,20 @@ def _random(args: argparse.Namespace) -> int:
 
 def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
-    from .pretrain import pretrain
+    from .pretrain import finished_run, pretrain
 
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
+    done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
     decoder = pretrain(args.env, args.policy, args.n, args.latent_dim, args.seed, args.out,
                        keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
     losses = decoder.card["losses"]
-    print(f"{decoder!r} saved to {args.out} in {time.perf_counter() - start:.1f} s "
-          f"(final train loss {losses['train']:.4f}, hold-out {losses['holdout']:.4f})")
+    if done is not None:
+        print(f"{args.out} holds a finished run ({done} epochs) of {decoder!r}: left untouched "
+              "(pass a larger --epochs to train on)")
+    else:
+        print(f"{decoder!r} saved to {args.out} in {time.perf_counter() - start:.1f} s "
+              f"(final train loss {losses['train']:.4f}, hold-out {losses['holdout']:.4f})")
     print(f"evaluate it with: latent-envs evaluate {args.out}")
     return 0
 
