@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -13,9 +14,18 @@ import numpy as np
 from .catalogue import FAMILY_NAMES, load_family
 
 
+def _check_counts(args: argparse.Namespace, **lows: int) -> None:
+    """A ValueError naming the first option of ``args`` below its lowest value in ``lows``."""
+    for name, low in lows.items():
+        value = getattr(args, name)
+        if value is not None and value < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+
+
 def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
 
+    _check_counts(args, n=1, episodes=1, seed=0)
     family = policy_family(args.env, args.policy)
     tasks = list_tasks(args.env) if args.task is None else args.task
     print(f"{args.n} random {args.policy} policies ({family.num_params} parameters, U[-1, 1)) "
@@ -53,36 +63,54 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from .dataset import PolicyDataset
-    from .decoder import Decoder
+    from ._io import run_lock
+    from .dataset import PolicyDataset, generate_dataset
+    from .decoder import list_pretrained, load_decoder
     from .latent_space import evaluate_latent, plot_landscapes
 
-    decoder = Decoder.load(args.decoder)
-    folder = Path(args.decoder) if Path(args.decoder).is_dir() else Path(args.decoder).parent
-    data_path = Path(args.dataset) if args.dataset else folder / "dataset.npz"
-    if not data_path.exists():
+    source = Path(args.decoder)
+    bundled = not source.exists() and args.decoder in list_pretrained()
+    decoder = load_decoder(args.decoder)
+    folder = None if bundled else source if source.is_dir() else source.parent
+    out = Path(args.out) if args.out else folder or Path("runs/evaluate") / args.decoder
+    data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
+    if not data_path.exists() and (args.dataset or not bundled):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
-    result = evaluate_latent(decoder, PolicyDataset.load(data_path), box=args.box, seed=args.seed,
-                             progress=not args.quiet)
-    print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
-    print(result.table())
-    decoder.card["recovery"] = result.record(decoder)
-    try:
-        decoder.save_card(folder)
-        print(f"recovery recorded in {folder / 'decoder.json'}")
-    except OSError as error:
-        print(f"recovery not recorded in the card ({error})", file=sys.stderr)
-    plots = plot_landscapes(
-        result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D"
-    )
-    print(f"landscape plots: {plots[0].parent}/")
+    plots = Path(args.plots) if args.plots else out / "plots"
+    with run_lock(out):
+        _writable_folder(plots, "--plots")
+        if data_path.exists():
+            dataset = PolicyDataset.load(data_path)
+        else:  # a bundled decoder: its dataset again, from the recipe in its card
+            recipe = decoder.card["dataset"]
+            dataset = generate_dataset(decoder.card["family"], decoder.card["size"], recipe["n"], recipe["seed"],
+                                       keep=recipe["keep"], k=recipe["k"], progress=not args.quiet)
+            dataset.save(data_path)
+        result = evaluate_latent(decoder, dataset, box=args.box, seed=args.seed, progress=not args.quiet)
+        print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
+        print(result.table())
+        decoder.card["recovery"] = result.record(decoder)
+        if out == folder:
+            decoder.save_card(out)
+        else:  # a copy of the decoder beside its evaluation; the source stays as it is
+            decoder.save(out, dtype=decoder.storage)
+        print(f"recovery recorded in {out / 'decoder.json'}")
+        paths = plot_landscapes(result, plots, title=f"{decoder.latent_dim}D")
+    print(f"landscape plots: {paths[0].parent}/")
     return 0
 
 
+def _writable_folder(folder: Path, option: str) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ValueError(f"{option} {folder}: cannot create the folder ({error.strerror or error})") from None
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"{option} {folder}: the folder is not writable")
+
+
 def _optimize(args: argparse.Namespace) -> int:
-    from .optimize import optimize
+    from .optimize import float32_values, optimize
 
     result = optimize(
         args.env_id,
@@ -93,21 +121,25 @@ def _optimize(args: argparse.Namespace) -> int:
         args.out,
         final_episodes=args.final_episodes,
         progress=not args.quiet,
+        overwrite=args.overwrite,
+        video=args.video,
     )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
     print(
-        f"solution: latent code {np.round(result.latent_code, 4).tolist()}; return over "
+        f"solution: latent code {float32_values(result.latent_code)}; return over "
         f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}"
     )
     print(f"learning curve, solution and summary in {result.out}/")
+    if args.video:
+        print(f"the solution's episode: {args.video}")
     return 0
 
 
 def _tasks(args: argparse.Namespace) -> int:
+    print(f"{'task id':<36} {'latent twin (action: a latent code)':<44} description")
     for name in FAMILY_NAMES:
-        spec = load_family(name)
-        for task in spec.tasks.values():
-            print(f"{task.env_id:<40} {task.description}")
+        for task in load_family(name).tasks.values():
+            print(f"{task.env_id:<36} {task.latent_env_id:<44} {task.description}")
     return 0
 
 
@@ -169,8 +201,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the dataset's on every task of the family, print the performance recovery per task and "
         "write one landscape PNG per task.",
     )
-    ev.add_argument("decoder", help="a pretrain output folder, or a decoder.json/decoder.safetensors path")
-    ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder)")
+    ev.add_argument("decoder", help="a pretrain output folder, a decoder.json/decoder.safetensors path, or a bundled "
+                    "decoder name (e.g. mountaincar-medium-2d)")
+    ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder; a bundled decoder's "
+                    "is generated again from its card into --out)")
+    ev.add_argument("--out", help="folder of the evaluation: the card with the recovery (and a copy of the decoder "
+                    "if it is not the decoder's folder) and plots/ (default: the decoder's folder; a bundled "
+                    "decoder: runs/evaluate/<name>)")
     ev.add_argument(
         "--box",
         choices=("minmax", "tukey", "iqr"),
@@ -178,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="latent box reading: range, Tukey fences or [Q1, Q3] of the training codes",
     )
     ev.add_argument("--seed", type=int, default=0, help="episode seed")
-    ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
+    ev.add_argument("--plots", help="folder for the PNGs (default: plots/ in --out)")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(run=_evaluate)
 
@@ -197,10 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--seed", type=int, default=0, help="seed of the search and its episodes")
     opt.add_argument("--final-episodes", type=int, default=100, help="episodes of the final evaluation")
     opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>)")
+    opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
+    opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(run=_optimize)
 
-    tasks = sub.add_parser("tasks", help="list the registered task ids")
+    tasks = sub.add_parser("tasks", help="list the registered task ids and their latent twins")
     tasks.set_defaults(run=_tasks)
     return parser
 
@@ -209,7 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, OSError) as error:
         print(f"latent-envs: error: {error}", file=sys.stderr)
         return 2
 

@@ -102,6 +102,11 @@ class Decoder:
         """Differentiable decode of ``(n, k)`` codes."""
         return self.network(z) * self.std + self.mean
 
+    @property
+    def storage(self) -> torch.dtype:
+        """The dtype of the weights file it was loaded from or last saved to (float32 if neither)."""
+        return {name: dtype for dtype, name in _STORAGE.items()}[self.card.get("storage", "float32")]
+
     # -- files ----------------------------------------------------------------------------------
     def save(self, folder: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Path:
         """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each).

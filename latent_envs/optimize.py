@@ -7,7 +7,13 @@ one of four algorithms and writes, into ``out``:
   and mean return of the generation's evaluations, and the current solution's return on
   ``curve_episodes`` fresh episodes (evaluation steps are not counted as used);
 - ``solution.npz``: the solution's latent code, its action in the env's action space and the
-  decoded policy weights; ``summary.json``: the run and its final ``final_episodes``-episode return.
+  decoded policy weights; ``summary.json``: the run and its final ``final_episodes``-episode return;
+- with ``video``, the solution's first final-evaluation episode rendered to a GIF (or MP4).
+
+The folder is validated, created and locked before the search, ``curve.csv`` is rewritten
+(atomically) every generation, and a folder that holds another run is refused unless
+``overwrite``. Latent codes and actions are float32; ``summary.json`` and the printed
+solution hold each as the shortest decimal that reads back as the same float32.
 
 Algorithms: ``pgpe`` (:class:`latent_envs.optim.PGPE`, the paper's settings per family),
 ``cma`` (CMA-ES of the ``cma`` package; same population and initial spread), both on the vector
@@ -28,13 +34,15 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from tqdm.auto import tqdm
 
-from ._io import atomic_write
+from ._io import atomic_write, run_lock
 from .catalogue import find_task
 from .engine import evaluate
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PAPER_SETTINGS, PGPE
+from .policies import MLPPolicyFamily
 
 ALGOS = ("pgpe", "cma", "ppo", "sac")
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
@@ -82,6 +90,8 @@ def optimize(
     final_episodes: int = 100,
     curve_episodes: int = 10,
     progress: bool | None = None,
+    overwrite: bool = False,
+    video: str | os.PathLike | None = None,
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -96,6 +106,8 @@ def optimize(
         final_episodes: episodes of the final evaluation (their seeds start at :data:`EVAL_SEED`).
         curve_episodes: episodes of the per-generation evaluation of the current solution (0: none).
         progress: a progress bar per generation (default: on a terminal).
+        overwrite: replace the outputs of another run in ``out`` (otherwise a ValueError).
+        video: a ``.gif`` (or ``.mp4``, with imageio-ffmpeg) path for the solution's episode.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
@@ -108,8 +120,14 @@ def optimize(
                               ("curve_episodes", curve_episodes, 0)):
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
+    if video is not None:
+        _check_video(Path(video), family)
     kwargs = {} if decoder is None else {"decoder": decoder}
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
+    seed_limit = EVAL_SEED - envs.num_envs * envs.episodes  # the search's episode seeds stay below EVAL_SEED
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
+        raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
+    seed = int(seed)
     dec = envs.decoder
     name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
     out = Path(out) if out is not None else Path("runs/optimize") / f"{task_id.removesuffix('-v0')}-{algo}-seed{seed}"
@@ -122,9 +140,6 @@ def optimize(
         result = evaluate(task_id, params, policy=dec.family, episodes=episodes, seed=seed_, progress=False)
         return result.returns[task_id][0]
 
-    bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
-               disable=(not progress) if progress is not None else None)
-
     def record(rewards: np.ndarray, steps: int, solution: np.ndarray) -> None:
         nonlocal used
         used += steps
@@ -133,22 +148,32 @@ def optimize(
         current = float(score(solution, curve_episodes, first).mean()) if curve_episodes else float("nan")
         curve.append({"generation": g + 1, "env_steps": used, "best": float(np.max(rewards)),
                       "mean": float(np.mean(rewards)), "solution_return": current})
+        _write_curve(out / "curve.csv", curve)
         bar.update()
         bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}",
                         steps=used)
 
-    start = time.perf_counter()
-    try:
-        runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-        solution = runner(algo, envs, settings, generations, seed, record)
-    finally:
-        bar.close()
-    final = score(solution, final_episodes, EVAL_SEED)
-    space = envs.single_action_space
-    action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
-    result = OptimizeResult(latent_id, algo, name, seed, envs.latent_code(action), action, final, used, curve, out)
-    _save(result, dec.decode(result.latent_code), time.perf_counter() - start)
+    with run_lock(out):
+        _claim(out, overwrite)
+        start = time.perf_counter()
+        bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
+                   disable=(not progress) if progress is not None else None)
+        try:
+            runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
+            solution = runner(algo, envs, settings, generations, seed, record)
+        finally:
+            bar.close()
+        final = score(solution, final_episodes, EVAL_SEED)
+        space = envs.single_action_space
+        action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
+        result = OptimizeResult(latent_id, algo, name, seed, envs.latent_code(action), action, final, used, curve,
+                                out)
+        params = dec.decode(result.latent_code)
+        _save(result, params, time.perf_counter() - start)
+        if video is not None:
+            write_video(task_id, dec.family, params, Path(video), EVAL_SEED)
     return result
+
 
 
 # -- the algorithms: each returns its solution (an action of the latent env) ----------------------
@@ -233,28 +258,88 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     return model.predict(obs0, deterministic=True)[0][0]
 
 
-def _require(module: str, package: str) -> Any:
+def _require(module: str, package: str, install: str = "pip install 'latent-envs[optim]'") -> Any:
     import importlib
 
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise ValueError(f"this algorithm needs {package}: pip install 'latent-envs[optim]'") from None
+        raise ValueError(f"this needs {package}: {install}") from None
 
 
 # -- outputs ----------------------------------------------------------------------------------
+#: the files of a run; a folder holding any of them holds a run
+OUTPUTS = ("curve.csv", "curve.png", "solution.npz", "summary.json")
+_CURVE_FIELDS = ["generation", "env_steps", "best", "mean", "solution_return"]
+
+
+def _claim(out: Path, overwrite: bool) -> None:
+    """Refuse ``out`` if it holds another run's outputs, unless ``overwrite`` (they are removed)."""
+    found = [name for name in OUTPUTS if (out / name).exists()]
+    if found and not overwrite:
+        raise ValueError(f"{out} holds another run ({', '.join(found)}); use another --out or pass --overwrite")
+    for name in found:
+        (out / name).unlink()
+
+
+def float32_values(values: np.ndarray) -> list[float]:
+    """float32 ``values`` as the shortest decimals that read back as the same float32s."""
+    return [float(str(v)) for v in np.asarray(values, dtype=np.float32).ravel()]
+
+
+_RENDER = "pip install 'latent-envs[render]'"
+
+
+def _check_video(path: Path, family: str) -> None:
+    """A ValueError before the search if ``path`` cannot be written as a video of ``family``'s episode."""
+    if path.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"--video {path}: the file name must end in .gif or .mp4")
+    _require("imageio", "imageio", _RENDER)
+    if family == "mountaincar":
+        _require("pygame", "pygame (Mountain Car's renderer)", _RENDER)
+    if path.suffix.lower() == ".mp4":
+        _require("imageio_ffmpeg", "imageio-ffmpeg for .mp4 (.gif needs none)", "pip install imageio-ffmpeg")
+    if path.is_dir() or not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+        raise ValueError(f"--video {path}: not a writable file path (does its folder exist?)")
+
+
+def write_video(task_id: str, family: MLPPolicyFamily, params: np.ndarray, path: Path, seed: int) -> Path:
+    """Render one episode (reset with ``seed``) of policy ``params`` on ``task_id`` to ``path``
+    (GIF or MP4, by its suffix), at the env's frame rate."""
+    iio = _require("imageio.v3", "imageio", _RENDER)
+    env = gym.make(task_id, render_mode="rgb_array")
+    policy = family.to_module(params)
+    try:
+        obs, _ = env.reset(seed=seed)
+        frames, done = [env.render()], False
+        while not done:
+            with torch.no_grad():
+                action = policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+            obs, _, terminated, truncated, _ = env.step(action)
+            frames.append(env.render())
+            done = terminated or truncated
+        fps = env.metadata.get("render_fps") or 30
+    finally:
+        env.close()
+    suffix = path.suffix.lower()
+    options = {"duration": 1000 / fps, "loop": 0} if suffix == ".gif" else {"fps": fps}
+    atomic_write(path, lambda tmp: iio.imwrite(tmp, np.stack(frames), extension=suffix, **options))
+    return path
+
+
+def _write_curve(path: Path, curve: list[dict[str, float]]) -> None:
+    def write(tmp: str) -> None:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=_CURVE_FIELDS)
+            writer.writeheader()
+            writer.writerows(curve)
+
+    atomic_write(path, write)
+
+
 def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
     out = result.out
-    out.mkdir(parents=True, exist_ok=True)
-    fields = ["generation", "env_steps", "best", "mean", "solution_return"]
-
-    def write_csv(tmp: str) -> None:
-        with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(result.curve)
-
-    atomic_write(out / "curve.csv", write_csv)
+    _write_curve(out / "curve.csv", result.curve)
 
     def write_npz(tmp: str) -> None:
         with open(tmp, "wb") as f:
@@ -270,19 +355,27 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
     atomic_write(out / "solution.npz", write_npz)
     summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns")}
     summary.update(
-        latent_code=result.latent_code.tolist(),
-        action=result.action.tolist(),
+        latent_code=float32_values(result.latent_code),
+        action=float32_values(result.action),
         final_return_mean=result.final_return,
         final_return_std=float(result.final_returns.std()),
         final_episodes=len(result.final_returns),
         seconds=round(seconds, 2),
     )
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
-    plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}")
+    task_id = find_task(result.env_id.removeprefix("latent_envs/Latent")).env_id
+    plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}",
+               threshold=success_threshold(task_id))
 
 
-def plot_curve(curve: list[dict[str, float]], path: Path, title: str) -> None:
-    """Return against environment steps: the generation's best and mean, and the solution's."""
+def success_threshold(task_id: str) -> float | None:
+    """The return at which task ``task_id`` counts as solved: its registered ``reward_threshold``."""
+    return gym.spec(task_id).reward_threshold
+
+
+def plot_curve(curve: list[dict[str, float]], path: Path, title: str, threshold: float | None = None) -> None:
+    """Return against environment steps: the generation's best and mean, the solution's, and a
+    dashed line at the success ``threshold`` if there is one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -293,6 +386,8 @@ def plot_curve(curve: list[dict[str, float]], path: Path, title: str) -> None:
     ax.plot(steps, [row["solution_return"] for row in curve], label="solution", lw=2)
     ax.plot(steps, [row["best"] for row in curve], label="generation best", alpha=0.6)
     ax.plot(steps, [row["mean"] for row in curve], label="generation mean", alpha=0.6)
+    if threshold is not None:
+        ax.axhline(threshold, color="k", ls="--", lw=1, label=f"solved ({threshold:g})")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
     ax.set_title(title, fontsize=9)
