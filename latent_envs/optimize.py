@@ -307,7 +307,7 @@ def write_video(task_id: str, family: MLPPolicyFamily, params: np.ndarray, path:
     """Render one episode (reset with ``seed``) of policy ``params`` on ``task_id`` to ``path``
     (GIF or MP4, by its suffix), at the env's frame rate."""
     iio = _require("imageio.v3", "imageio", _RENDER)
-    env = gym.make(task_id, render_mode="rgb_array")
+    env = gym.make(find_task(task_id).env_id, render_mode="rgb_array")
     policy = family.to_module(params)
     try:
         obs, _ = env.reset(seed=seed)
@@ -363,14 +363,13 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
         seconds=round(seconds, 2),
     )
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
-    task_id = find_task(result.env_id.removeprefix("latent_envs/Latent")).env_id
     plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}",
-               threshold=success_threshold(task_id))
+               threshold=success_threshold(_latent_id(result.env_id)[1]))
 
 
 def success_threshold(task_id: str) -> float | None:
     """The return at which task ``task_id`` counts as solved: its registered ``reward_threshold``."""
-    return gym.spec(task_id).reward_threshold
+    return gym.spec(find_task(task_id).env_id).reward_threshold
 
 
 def plot_curve(curve: list[dict[str, float]], path: Path, title: str, threshold: float | None = None) -> None:

@@ -104,16 +104,26 @@ def test_optimize_is_deterministic_for_a_seed(tmp_path):
     assert a.curve == b.curve
 
 
-@pytest.mark.parametrize("algo", ["cma", "ppo", "sac"])
-def test_optimize_cli_runs_every_algorithm(tmp_path, algo, capsys):
+def centre_return(task, episodes):
+    """The return of the search's start, the centre of the bundled decoder's box, on the final episodes."""
+    decoder = latent_envs.load_decoder("mountaincar-medium-2d")
+    low, high = decoder.latent_box()
+    return latent_envs.evaluate(task, decoder.decode((low + high)[None] / 2), episodes=episodes,
+                                seed=EVAL_SEED).returns[task].mean()
+
+
+@pytest.mark.parametrize("algo, generations", [("cma", 3), ("sac", 3), ("ppo", 4)])
+def test_optimize_cli_runs_every_algorithm(tmp_path, algo, generations, capsys):
+    task = "MountainCarHeight-v0"  # the centre's car stands still (return 0); any swing scores
     out = tmp_path / algo
-    assert main(["optimize", "--algo", algo, "--generations", "3", "--final-episodes", "2", "--quiet",
-                 "--out", str(out)]) == 0
+    assert main(["optimize", f"latent_envs/Latent{task}", "--algo", algo, "--generations", str(generations),
+                 "--seed", "1", "--final-episodes", "3", "--quiet", "--out", str(out)]) == 0
     assert "env steps used" in capsys.readouterr().out
     rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
-    assert len(rows) == 3 and all(float(r["env_steps"]) > 0 for r in rows)  # exactly the generations asked
+    assert len(rows) == generations and all(float(r["env_steps"]) > 0 for r in rows)  # exactly the generations asked
     summary = json.loads((out / "summary.json").read_text())
     assert all(-1 <= a <= 1 for a in summary["action"])
+    assert summary["final_return_mean"] > centre_return(task, 3) + 5
 
 
 def test_optimize_errors_are_clear(capsys):
@@ -138,10 +148,134 @@ def test_optimize_runs_on_reacher_with_its_bundled_decoder(tmp_path):
 
 def test_the_same_pgpe_searches_raw_policy_weights():
     family = latent_envs.policy_family("mountaincar", "medium")
-    es = PGPE(family.init(0, [0])[0], popsize=4, std_init=0.6, center_lr=0.05, seed=0)
-    for g in range(2):
-        weights = es.ask().astype(np.float32)
-        assert weights.shape == (4, family.num_params)
-        result = latent_envs.evaluate("MountainCarStandard-v0", weights, seed=g * 4)
-        es.tell(result.returns["MountainCarStandard-v0"][:, 0])
-    assert es.generation == 2 and np.isfinite(es.center).all()
+    task = "MountainCarStandard-v0"
+
+    def returns(weights, seed, episodes=1):
+        return latent_envs.evaluate(task, weights.astype(np.float32), episodes=episodes, seed=seed).returns[task]
+
+    start = family.init(0, [0])[0]
+    es = PGPE(start, popsize=8, std_init=0.3, center_lr=0.1, seed=0)
+    for g in range(10):
+        weights = es.ask()
+        assert weights.shape == (8, family.num_params)
+        es.tell(returns(weights, seed=g * 8)[:, 0])
+    before, after = (returns(w[None], seed=10**6, episodes=4).mean() for w in (start, es.center))
+    assert before < -90 and after > before + 150  # from a car that never reaches the goal to one that does
+
+
+# -- outputs: validated first, written as they grow, never over another run -------------------------
+def no_search(monkeypatch):
+    monkeypatch.setattr("latent_envs.optimize._pgpe", lambda *a: pytest.fail("searched before failing"))
+
+
+@pytest.mark.parametrize("out", ["/dev/null", "/proc/x", "/dev/null/x"])
+def test_an_unwritable_output_folder_fails_before_the_search(monkeypatch, capsys, out):
+    no_search(monkeypatch)
+    assert main(["optimize", "--generations", "2", "--quiet", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("latent-envs: error:") and out in err
+
+
+@pytest.mark.parametrize("seed", [-1, 2**31, 2**63 - 2, True, 1.5])
+def test_seeds_out_of_range_are_refused_by_name(tmp_path, monkeypatch, seed):
+    no_search(monkeypatch)
+    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, "):
+        optimize(generations=1, seed=seed, out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_curve_is_written_every_generation(tmp_path, monkeypatch):
+    seen = []
+    tell = PGPE.tell
+
+    def spy(self, fitness):
+        path = tmp_path / "run" / "curve.csv"
+        seen.append(len(path.read_text().splitlines()) - 1 if path.exists() else 0)
+        tell(self, fitness)
+
+    monkeypatch.setattr(PGPE, "tell", spy)
+    optimize(generations=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0)
+    assert seen == [0, 1, 2]  # before each generation's update: the rows of the earlier generations
+
+
+def test_a_folder_holding_another_run_is_refused_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["optimize", "--generations", "1", "--final-episodes", "1", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    summary = (out / "summary.json").read_text()
+    assert main([*args, "--seed", "1"]) == 2
+    assert "holds another run" in capsys.readouterr().err and (out / "summary.json").read_text() == summary
+    assert main([*args, "--seed", "1", "--overwrite"]) == 0
+    assert json.loads((out / "summary.json").read_text())["seed"] == 1
+
+
+def test_the_printed_solution_is_the_stored_one(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["optimize", "--generations", "2", "--final-episodes", "1", "--quiet", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.split("latent code ")[1].split(";")[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert json.loads(printed) == summary["latent_code"]
+    saved = np.load(out / "solution.npz", allow_pickle=False)
+    for name in ("latent_code", "action"):
+        np.testing.assert_array_equal(np.float32(summary[name]), saved[name])
+        assert all(len(repr(v).lstrip("-").replace(".", "").lstrip("0")) <= 10 for v in summary[name])  # no noise
+
+
+def test_the_curve_shows_the_success_threshold(tmp_path, monkeypatch):
+    import gymnasium as gym
+    from matplotlib.axes import Axes
+
+    from latent_envs.optimize import plot_curve, success_threshold
+
+    lines = []
+    axhline = Axes.axhline
+    monkeypatch.setattr(Axes, "axhline", lambda self, y, **kw: lines.append(y) or axhline(self, y, **kw))
+    curve = [{"env_steps": 10 * g, "best": g, "mean": g, "solution_return": g} for g in range(3)]
+    plot_curve(curve, tmp_path / "a.png", "t", threshold=90.0)
+    plot_curve(curve, tmp_path / "b.png", "t")
+    assert lines == [90.0]
+    spec = gym.spec("latent_envs/MountainCarStandard-v0")
+    monkeypatch.setattr(spec, "reward_threshold", 90.0)
+    assert success_threshold("latent_envs/MountainCarStandard-v0") == 90.0
+    lines.clear()
+    optimize(generations=1, out=tmp_path / "run", final_episodes=1, curve_episodes=0)
+    assert lines == [90.0]
+
+
+def test_video_of_the_solution(tmp_path, monkeypatch, capsys):
+    iio = pytest.importorskip("imageio.v3")
+    pytest.importorskip("pygame")
+    import gymnasium as gym
+
+    make = gym.make
+    monkeypatch.setattr("latent_envs.optimize.gym.make", lambda *a, **kw: make(*a, **kw, max_episode_steps=12))
+    video = tmp_path / "solution.gif"
+    assert main(["optimize", "--generations", "2", "--final-episodes", "1", "--quiet", "--out",
+                 str(tmp_path / "run"), "--video", str(video)]) == 0
+    frames = iio.imread(video, index=None)
+    assert frames.shape == (13, 400, 600, 3) and frames.std() > 0  # the first observation and 12 steps
+
+
+@pytest.mark.parametrize("video, message", [("x.avi", "must end in .gif or .mp4"),
+                                            ("missing/x.gif", "not a writable file path")])
+def test_a_bad_video_path_fails_before_the_search(tmp_path, monkeypatch, capsys, video, message):
+    no_search(monkeypatch)
+    assert main(["optimize", "--quiet", "--out", str(tmp_path / "run"), "--video", str(tmp_path / video)]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def test_a_missing_renderer_names_the_extra(tmp_path, monkeypatch, capsys):
+    import importlib
+
+    no_search(monkeypatch)
+    real = importlib.import_module
+
+    def without_pygame(name, *args):
+        if name == "pygame":
+            raise ImportError(name)
+        return real(name, *args)
+
+    monkeypatch.setattr(importlib, "import_module", without_pygame)
+    assert main(["optimize", "--quiet", "--out", str(tmp_path / "run"), "--video", str(tmp_path / "x.gif")]) == 2
+    err = capsys.readouterr().err
+    assert "pygame" in err and "pip install 'latent-envs[render]'" in err
