@@ -1,7 +1,14 @@
 import subprocess
 import sys
+from importlib import resources
 
+import numpy as np
+import pytest
+
+import latent_envs
 from latent_envs.cli import main
+from latent_envs.dataset import generate_dataset
+from latent_envs.decoder import CARD, Decoder
 
 
 def test_random_prints_a_table_for_every_task(capsys):
@@ -21,4 +28,45 @@ def test_console_script_help_lists_the_commands():
     out = subprocess.run(
         [sys.executable, "-m", "latent_envs.cli", "--help"], capture_output=True, text=True, check=True
     ).stdout
-    assert "random" in out and "tasks" in out
+    listed = out.split("{", 1)[1].split("}", 1)[0].split(",")
+    assert listed == ["random", "pretrain", "evaluate", "optimize", "tasks"]
+    for command in listed:  # each with its own help line
+        assert any(line.split()[:1] == [command] and len(line.split()) > 1 for line in out.splitlines()), command
+
+
+@pytest.mark.parametrize("option, value", [("--n", "-5"), ("--n", "0"), ("--episodes", "0"), ("--seed", "-1")])
+def test_random_refuses_counts_below_one_before_printing(capsys, option, value):
+    assert main(["random", "--env", "mountaincar", option, value, "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and f"latent-envs: error: {option} must be at least" in captured.err
+
+
+def test_tasks_lists_every_task_and_its_latent_twin(capsys):
+    assert main(["tasks"]) == 0
+    rows = capsys.readouterr().out.splitlines()[1:]
+    plain, latent = latent_envs.list_tasks(), latent_envs.list_tasks(latent=True)
+    assert len(plain) == len(latent) == len(rows) == 16
+    assert [row.split()[:2] for row in rows] == [list(pair) for pair in zip(plain, latent, strict=True)]
+
+
+def test_evaluate_a_bundled_decoder_by_name_writes_outside_the_package(tmp_path, capsys):
+    bundled = resources.files("latent_envs.pretrained") / "mountaincar-medium-1d"
+    before = {p.name: p.read_bytes() for p in bundled.iterdir()}
+    dataset = generate_dataset("mountaincar", "medium", n=30, seed=0, progress=False).save(tmp_path / "data.npz")
+    out = tmp_path / "eval"
+    assert main(["evaluate", "mountaincar-medium-1d", "--dataset", str(dataset), "--out", str(out), "--quiet"]) == 0
+    assert {p.name: p.read_bytes() for p in bundled.iterdir()} == before
+    evaluated = Decoder.load(out)
+    assert evaluated.card["recovery"]["codes"] == 100 and len(list((out / "plots").glob("*.png"))) == 4
+    z = np.linspace(-1, 1, 5)[:, None]
+    np.testing.assert_array_equal(evaluated.decode(z), latent_envs.load_decoder("mountaincar-medium-1d").decode(z))
+
+
+def test_evaluate_with_unwritable_plots_fails_before_writing_the_card(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    dataset = generate_dataset("mountaincar", "medium", n=30, seed=0, progress=False).save(tmp_path / "data.npz")
+    latent_envs.load_decoder("mountaincar-medium-1d").save(out)
+    card = (out / CARD).read_bytes()
+    monkeypatch.setattr("latent_envs.latent_space.evaluate", lambda *a, **k: pytest.fail("evaluated"))
+    assert main(["evaluate", str(out), "--dataset", str(dataset), "--plots", "/proc/x", "--quiet"]) == 2
+    assert "/proc/x" in capsys.readouterr().err and (out / CARD).read_bytes() == card
