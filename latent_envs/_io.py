@@ -64,6 +64,19 @@ def _umask() -> int:
     return mask
 
 
+def writable_folder(folder: str | os.PathLike, what: str) -> Path:
+    """``folder``, created if missing; a ValueError naming it (as ``what``) if it cannot be
+    created or written."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ValueError(f"cannot create {what} {folder}: {error.strerror or error}") from None
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"cannot write into {what} {folder}: permission denied")
+    return folder
+
+
 @contextlib.contextmanager
 def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
     """Hold an exclusive lock on run folder ``folder`` (created if missing) while the block runs.
@@ -71,11 +84,9 @@ def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
     A ValueError naming the folder and the holder's pid if another process holds it, or if
     the folder cannot be created or written.
     """
-    folder = Path(folder)
-    lock = folder / LOCK_NAME
+    folder = writable_folder(folder, "the output folder")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as error:
         raise ValueError(f"cannot write into the output folder {folder}: {error.strerror or error}") from None
     try:

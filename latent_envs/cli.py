@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -63,7 +62,7 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from ._io import run_lock
+    from ._io import run_lock, writable_folder
     from .dataset import PolicyDataset, generate_dataset
     from .decoder import list_pretrained, load_decoder
     from .latent_space import evaluate_latent, plot_landscapes
@@ -78,7 +77,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
     plots = Path(args.plots) if args.plots else out / "plots"
     with run_lock(out):
-        _writable_folder(plots, "--plots")
+        writable_folder(plots, "the --plots folder")
         if data_path.exists():
             dataset = PolicyDataset.load(data_path)
         else:  # a bundled decoder: its dataset again, from the recipe in its card
@@ -98,15 +97,6 @@ def _evaluate(args: argparse.Namespace) -> int:
         paths = plot_landscapes(result, plots, title=f"{decoder.latent_dim}D")
     print(f"landscape plots: {paths[0].parent}/")
     return 0
-
-
-def _writable_folder(folder: Path, option: str) -> None:
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ValueError(f"{option} {folder}: cannot create the folder ({error.strerror or error})") from None
-    if not os.access(folder, os.W_OK):
-        raise ValueError(f"{option} {folder}: the folder is not writable")
 
 
 def _optimize(args: argparse.Namespace) -> int:

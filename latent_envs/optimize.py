@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ._io import atomic_write, run_lock
+from ._io import atomic_write, run_lock, writable_folder
 from .catalogue import find_task
 from .engine import evaluate
 from .latent_env import LatentActionEnv, LatentVectorEnv
@@ -155,6 +155,8 @@ def optimize(
 
     with run_lock(out):
         _claim(out, overwrite)
+        if video is not None:
+            writable_folder(Path(video).parent, "the --video folder")
         start = time.perf_counter()
         bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
                    disable=(not progress) if progress is not None else None)
@@ -173,7 +175,6 @@ def optimize(
         if video is not None:
             write_video(task_id, dec.family, params, Path(video), EVAL_SEED)
     return result
-
 
 
 # -- the algorithms: each returns its solution (an action of the latent env) ----------------------
@@ -299,8 +300,8 @@ def _check_video(path: Path, family: str) -> None:
         _require("pygame", "pygame (Mountain Car's renderer)", _RENDER)
     if path.suffix.lower() == ".mp4":
         _require("imageio_ffmpeg", "imageio-ffmpeg for .mp4 (.gif needs none)", "pip install imageio-ffmpeg")
-    if path.is_dir() or not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-        raise ValueError(f"--video {path}: not a writable file path (does its folder exist?)")
+    if path.is_dir():
+        raise ValueError(f"--video {path}: a folder, not a file path")
 
 
 def write_video(task_id: str, family: MLPPolicyFamily, params: np.ndarray, path: Path, seed: int) -> Path:

@@ -257,11 +257,11 @@ def test_video_of_the_solution(tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.parametrize("video, message", [("x.avi", "must end in .gif or .mp4"),
-                                            ("missing/x.gif", "not a writable file path")])
+                                            ("/proc/x/x.gif", "cannot create the --video folder /proc/x")])
 def test_a_bad_video_path_fails_before_the_search(tmp_path, monkeypatch, capsys, video, message):
     no_search(monkeypatch)
     assert main(["optimize", "--quiet", "--out", str(tmp_path / "run"), "--video", str(tmp_path / video)]) == 2
-    assert message in capsys.readouterr().err and not (tmp_path / "run").exists()
+    assert message in capsys.readouterr().err
 
 
 def test_a_missing_renderer_names_the_extra(tmp_path, monkeypatch, capsys):
