@@ -64,14 +64,16 @@ def _pretrain(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from ._io import run_lock, writable_folder
     from .dataset import PolicyDataset, generate_dataset
-    from .decoder import list_pretrained, load_decoder
+    from .decoder import load_decoder
     from .latent_space import evaluate_latent, plot_landscapes
 
     source = Path(args.decoder)
-    bundled = not source.exists() and args.decoder in list_pretrained()
     decoder = load_decoder(args.decoder)
-    folder = None if bundled else source if source.is_dir() else source.parent
-    out = Path(args.out) if args.out else folder or Path("runs/evaluate") / args.decoder
+    folder = None if not source.exists() else source if source.is_dir() else source.parent
+    bundled = folder is None or _in_package(folder)  # read-only: the evaluation goes elsewhere
+    name = args.decoder if folder is None else folder.name
+    out = Path(args.out) if args.out else Path("runs/evaluate") / name if bundled else folder
+    folder = None if bundled else folder
     data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
     if not data_path.exists() and (args.dataset or not bundled):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
@@ -97,6 +99,15 @@ def _evaluate(args: argparse.Namespace) -> int:
         paths = plot_landscapes(result, plots, title=f"{decoder.latent_dim}D")
     print(f"landscape plots: {paths[0].parent}/")
     return 0
+
+
+def _in_package(folder: Path) -> bool:
+    from importlib import resources
+
+    from .decoder import BUNDLE
+
+    with resources.as_file(resources.files(BUNDLE)) as root:
+        return folder.resolve().is_relative_to(Path(root).resolve())
 
 
 def _optimize(args: argparse.Namespace) -> int:
@@ -180,7 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
         "1e-3 for hopper and halfcheetah)",
     )
-    pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
+    pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
+                     "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)
 
@@ -223,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
     opt.add_argument("--seed", type=int, default=0, help="seed of the search and its episodes")
     opt.add_argument("--final-episodes", type=int, default=100, help="episodes of the final evaluation")
-    opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>)")
+    opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>); refused if it "
+                     "holds another run, unless --overwrite")
     opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
     opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")

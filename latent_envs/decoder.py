@@ -212,12 +212,12 @@ def _jsonable(value: Any) -> Any:
 
 
 # -- bundled decoders ---------------------------------------------------------------------------
-_BUNDLE = "latent_envs.pretrained"
+BUNDLE = "latent_envs.pretrained"
 
 
 def list_pretrained() -> list[str]:
     """Names of the bundled decoders, ``<family>-<size>-<k>d`` (e.g. ``"hopper-medium-8d"``)."""
-    root = resources.files(_BUNDLE)
+    root = resources.files(BUNDLE)
     return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
 
 
@@ -227,7 +227,7 @@ def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     if isinstance(decoder, Decoder):
         return decoder
     if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
-        bundled = resources.files(_BUNDLE).joinpath(decoder)
+        bundled = resources.files(BUNDLE).joinpath(decoder)
         if not bundled.joinpath(CARD).is_file():
             raise ValueError(
                 f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path"

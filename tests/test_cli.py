@@ -49,17 +49,20 @@ def test_tasks_lists_every_task_and_its_latent_twin(capsys):
     assert [row.split()[:2] for row in rows] == [list(pair) for pair in zip(plain, latent, strict=True)]
 
 
-def test_evaluate_a_bundled_decoder_by_name_writes_outside_the_package(tmp_path, capsys):
-    bundled = resources.files("latent_envs.pretrained") / "mountaincar-medium-1d"
-    before = {p.name: p.read_bytes() for p in bundled.iterdir()}
-    dataset = generate_dataset("mountaincar", "medium", n=30, seed=0, progress=False).save(tmp_path / "data.npz")
-    out = tmp_path / "eval"
-    assert main(["evaluate", "mountaincar-medium-1d", "--dataset", str(dataset), "--out", str(out), "--quiet"]) == 0
-    assert {p.name: p.read_bytes() for p in bundled.iterdir()} == before
-    evaluated = Decoder.load(out)
-    assert evaluated.card["recovery"]["codes"] == 100 and len(list((out / "plots").glob("*.png"))) == 4
-    z = np.linspace(-1, 1, 5)[:, None]
-    np.testing.assert_array_equal(evaluated.decode(z), latent_envs.load_decoder("mountaincar-medium-1d").decode(z))
+def test_evaluate_a_bundled_decoder_writes_outside_the_package(tmp_path, capsys, monkeypatch):
+    name = "mountaincar-medium-1d"
+    with resources.as_file(resources.files("latent_envs.pretrained") / name) as bundled:
+        before = {p.name: p.read_bytes() for p in bundled.iterdir()}
+        dataset = generate_dataset("mountaincar", "medium", n=30, seed=0, progress=False).save(tmp_path / "data.npz")
+        monkeypatch.chdir(tmp_path)
+        for source, out in ((name, tmp_path / "named"), (str(bundled), tmp_path / "runs" / "evaluate" / name)):
+            args = ["evaluate", source, "--dataset", str(dataset), "--quiet"]
+            assert main(args + (["--out", str(out)] if source == name else [])) == 0
+            assert {p.name: p.read_bytes() for p in bundled.iterdir()} == before
+            evaluated = Decoder.load(out)
+            assert evaluated.card["recovery"]["codes"] == 100 and len(list((out / "plots").glob("*.png"))) == 4
+            z = np.linspace(-1, 1, 5)[:, None]
+            np.testing.assert_array_equal(evaluated.decode(z), latent_envs.load_decoder(name).decode(z))
 
 
 def test_evaluate_with_unwritable_plots_fails_before_writing_the_card(tmp_path, capsys, monkeypatch):
