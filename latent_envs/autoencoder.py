@@ -12,8 +12,8 @@ ReduceLROnPlateau halving the rate after 15 epochs without improvement of the lo
 hold-out. The learning rate is the family's catalogue entry ``autoencoder_lr``: the paper's
 1e-4 for Mountain Car and Reacher, 1e-3 for Hopper and HalfCheetah, whose decoders collapse to
 state-independent actions at 1e-4 (docs/results.md). Every epoch ends with an atomic
-checkpoint, so a run resumes where it stopped and reaches the same decoder as an
-uninterrupted one.
+checkpoint (:func:`save_checkpoint`: safetensors and JSON, no pickle), so a run resumes where
+it stopped, to as many epochs as asked, and reaches the same decoder as an uninterrupted one.
 """
 
 from __future__ import annotations

@@ -121,7 +121,7 @@ def optimize(
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
     if video is not None:
-        _check_video(Path(video), family)
+        _check_video(Path(video), task_id, family)
     kwargs = {} if decoder is None else {"decoder": decoder}
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
     seed_limit = EVAL_SEED - envs.num_envs * envs.episodes  # the search's episode seeds stay below EVAL_SEED
@@ -291,8 +291,9 @@ def float32_values(values: np.ndarray) -> list[float]:
 _RENDER = "pip install 'latent-envs[render]'"
 
 
-def _check_video(path: Path, family: str) -> None:
-    """A ValueError before the search if ``path`` cannot be written as a video of ``family``'s episode."""
+def _check_video(path: Path, task_id: str, family: str) -> None:
+    """A ValueError before the search unless ``path`` names a video file and ``task_id`` (of
+    ``family``) renders here (one frame)."""
     if path.suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--video {path}: the file name must end in .gif or .mp4")
     _require("imageio", "imageio", _RENDER)
@@ -302,6 +303,15 @@ def _check_video(path: Path, family: str) -> None:
         _require("imageio_ffmpeg", "imageio-ffmpeg for .mp4 (.gif needs none)", "pip install imageio-ffmpeg")
     if path.is_dir():
         raise ValueError(f"--video {path}: a folder, not a file path")
+    env = gym.make(find_task(task_id).env_id, render_mode="rgb_array")
+    try:
+        env.reset(seed=0)
+        env.render()
+    except Exception as error:  # the renderers fail in their own ways (mujoco.FatalError, pygame.error, ...)
+        hint = " (without a display, set MUJOCO_GL=egl or MUJOCO_GL=osmesa)" if family != "mountaincar" else ""
+        raise ValueError(f"--video {path}: cannot render {task_id}{hint}: {type(error).__name__}: {error}") from None
+    finally:
+        env.close()
 
 
 def write_video(task_id: str, family: MLPPolicyFamily, params: np.ndarray, path: Path, seed: int) -> Path:

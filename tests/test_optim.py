@@ -279,3 +279,20 @@ def test_a_missing_renderer_names_the_extra(tmp_path, monkeypatch, capsys):
     assert main(["optimize", "--quiet", "--out", str(tmp_path / "run"), "--video", str(tmp_path / "x.gif")]) == 2
     err = capsys.readouterr().err
     assert "pygame" in err and "pip install 'latent-envs[render]'" in err
+
+
+def test_a_task_that_cannot_render_fails_before_the_search(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("imageio")
+    import gymnasium as gym
+
+    class Broken(gym.Wrapper):
+        def render(self):
+            raise RuntimeError("no OpenGL context")
+
+    make = gym.make
+    monkeypatch.setattr("latent_envs.optimize.gym.make", lambda *a, **kw: Broken(make(*a, **kw)))
+    monkeypatch.setattr("latent_envs.optimize._pgpe", lambda *a: pytest.fail("searched before failing"))
+    assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--quiet", "--out", str(tmp_path / "run"),
+                 "--video", str(tmp_path / "x.gif")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot render" in err and "MUJOCO_GL=egl" in err and "no OpenGL context" in err
