@@ -7,10 +7,15 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .catalogue import FAMILY_NAMES, load_family
+
+if TYPE_CHECKING:
+    from .dataset import PolicyDataset
+    from .decoder import Decoder
 
 
 def _check_counts(args: argparse.Namespace, **lows: int) -> None:
@@ -63,30 +68,18 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from ._io import run_lock, writable_folder
-    from .dataset import PolicyDataset, generate_dataset
     from .decoder import load_decoder
     from .latent_space import evaluate_latent, plot_landscapes
 
-    source = Path(args.decoder)
     decoder = load_decoder(args.decoder)
-    folder = None if not source.exists() else source if source.is_dir() else source.parent
-    bundled = folder is None or _in_package(folder)  # read-only: the evaluation goes elsewhere
-    name = args.decoder if folder is None else folder.name
-    out = Path(args.out) if args.out else Path("runs/evaluate") / name if bundled else folder
-    folder = None if bundled else folder
+    folder, out = _evaluation_folders(args)
     data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
-    if not data_path.exists() and (args.dataset or not bundled):
+    if not data_path.exists() and (args.dataset or folder is not None):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
     plots = Path(args.plots) if args.plots else out / "plots"
     with run_lock(out):
         writable_folder(plots, "the --plots folder")
-        if data_path.exists():
-            dataset = PolicyDataset.load(data_path)
-        else:  # a bundled decoder: its dataset again, from the recipe in its card
-            recipe = decoder.card["dataset"]
-            dataset = generate_dataset(decoder.card["family"], decoder.card["size"], recipe["n"], recipe["seed"],
-                                       keep=recipe["keep"], k=recipe["k"], progress=not args.quiet)
-            dataset.save(data_path)
+        dataset = _evaluation_dataset(decoder, data_path, progress=not args.quiet)
         result = evaluate_latent(decoder, dataset, box=args.box, seed=args.seed, progress=not args.quiet)
         print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
         print(result.table())
@@ -99,6 +92,30 @@ def _evaluate(args: argparse.Namespace) -> int:
         paths = plot_landscapes(result, plots, title=f"{decoder.latent_dim}D")
     print(f"landscape plots: {paths[0].parent}/")
     return 0
+
+
+def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
+    """``(the decoder's run folder, or None for a bundled decoder; the folder of the evaluation)``:
+    ``--out``, else the run folder, else ``runs/evaluate/<name>`` (the package stays read-only)."""
+    source = Path(args.decoder)
+    folder = (source if source.is_dir() else source.parent) if source.exists() else None
+    if folder is not None and not _in_package(folder):
+        return folder, Path(args.out) if args.out else folder
+    return None, Path(args.out) if args.out else Path("runs/evaluate") / (folder.name if folder else args.decoder)
+
+
+def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool) -> PolicyDataset:
+    """The dataset recipe at ``path``; if there is none (a bundled decoder), the dataset of the
+    decoder card's recipe, generated and saved there."""
+    from .dataset import PolicyDataset, generate_dataset
+
+    if path.exists():
+        return PolicyDataset.load(path)
+    recipe = decoder.card["dataset"]
+    dataset = generate_dataset(decoder.card["family"], decoder.card["size"], recipe["n"], recipe["seed"],
+                               keep=recipe["keep"], k=recipe["k"], progress=progress)
+    dataset.save(path)
+    return dataset
 
 
 def _in_package(folder: Path) -> bool:
