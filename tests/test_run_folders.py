@@ -5,6 +5,8 @@ import fcntl
 import json
 import os
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -151,6 +153,23 @@ def test_a_second_writer_of_a_run_folder_is_refused(finished, tmp_path, capsys):
     assert (folder / CARD).read_bytes() == card
     with run_lock(folder):  # released: the lock can be taken again
         pass
+
+
+def test_the_refusal_names_the_other_process(finished, tmp_path, capsys):
+    folder = run_copy(finished, tmp_path)
+    holder = subprocess.Popen(  # another process that holds the folder's lock as run_lock does
+        [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+         "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, f'{os.getpid()}\\n'.encode()); print('locked', flush=True); "
+         "time.sleep(60)", str(folder / LOCK_NAME)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        with pytest.raises(ValueError) as refused:
+            pretrain(**RECIPE, out=folder, config=TrainConfig(epochs=3), progress=False)
+        assert f"{folder} is in use by another latent-envs process (pid {holder.pid})" in str(refused.value)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert pretrain(**RECIPE, out=folder, config=TrainConfig(epochs=3), progress=False).card["epoch"] == 3
 
 
 def test_an_unwritable_output_folder_is_a_clear_error(tmp_path):
