@@ -68,6 +68,8 @@ def writable_folder(folder: str | os.PathLike, what: str) -> Path:
     """``folder``, created if missing; a ValueError naming it (as ``what``) if it cannot be
     created or written."""
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{what} {folder} exists and is not a folder")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:
