@@ -3,18 +3,34 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .catalogue import FAMILY_NAMES, load_family
 
+if TYPE_CHECKING:
+    from .dataset import PolicyDataset
+    from .decoder import Decoder
+
+
+def _check_counts(args: argparse.Namespace, **lows: int) -> None:
+    """A ValueError naming the first option of ``args`` below its lowest value in ``lows``."""
+    for name, low in lows.items():
+        value = getattr(args, name)
+        if value is not None and value < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+
 
 def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
 
+    _check_counts(args, n=1, episodes=1, seed=0)
     family = policy_family(args.env, args.policy)
     tasks = list_tasks(args.env) if args.task is None else args.task
     print(f"{args.n} random {args.policy} policies ({family.num_params} parameters, U[-1, 1)) "
@@ -33,50 +49,87 @@ def _random(args: argparse.Namespace) -> int:
 
 def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
-    from .pretrain import pretrain
+    from .pretrain import finished_run, pretrain
 
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
+    done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
     decoder = pretrain(args.env, args.policy, args.n, args.latent_dim, args.seed, args.out,
                        keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
     losses = decoder.card["losses"]
-    print(f"{decoder!r} saved to {args.out} in {time.perf_counter() - start:.1f} s "
-          f"(final train loss {losses['train']:.4f}, hold-out {losses['holdout']:.4f})")
+    if done is not None:
+        print(f"{args.out} holds a finished run ({done} epochs) of {decoder!r}: left untouched "
+              "(pass a larger --epochs to train on)")
+    else:
+        print(f"{decoder!r} saved to {args.out} in {time.perf_counter() - start:.1f} s "
+              f"(final train loss {losses['train']:.4f}, hold-out {losses['holdout']:.4f})")
     print(f"evaluate it with: latent-envs evaluate {args.out}")
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from .dataset import PolicyDataset
-    from .decoder import Decoder
+    from ._io import run_lock, writable_folder
+    from .decoder import load_decoder
     from .latent_space import evaluate_latent, plot_landscapes
 
-    decoder = Decoder.load(args.decoder)
-    folder = Path(args.decoder) if Path(args.decoder).is_dir() else Path(args.decoder).parent
-    data_path = Path(args.dataset) if args.dataset else folder / "dataset.npz"
-    if not data_path.exists():
+    decoder = load_decoder(args.decoder)
+    folder, out = _evaluation_folders(args)
+    data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
+    if not data_path.exists() and (args.dataset or folder is not None):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
-    result = evaluate_latent(decoder, PolicyDataset.load(data_path), box=args.box, seed=args.seed,
-                             progress=not args.quiet)
-    print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
-    print(result.table())
-    decoder.card["recovery"] = result.record(decoder)
-    try:
-        decoder.save_card(folder)
-        print(f"recovery recorded in {folder / 'decoder.json'}")
-    except OSError as error:
-        print(f"recovery not recorded in the card ({error})", file=sys.stderr)
-    plots = plot_landscapes(
-        result, Path(args.plots) if args.plots else folder / "plots", title=f"{decoder.latent_dim}D"
-    )
-    print(f"landscape plots: {plots[0].parent}/")
+    plots = Path(args.plots) if args.plots else out / "plots"
+    with run_lock(out):
+        writable_folder(plots, "the --plots folder")
+        dataset = _evaluation_dataset(decoder, data_path, progress=not args.quiet)
+        result = evaluate_latent(decoder, dataset, box=args.box, seed=args.seed, progress=not args.quiet)
+        print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
+        print(result.table())
+        decoder.card["recovery"] = result.record(decoder)
+        if out == folder:
+            decoder.save_card(out)
+        else:  # a copy of the decoder beside its evaluation; the source stays as it is
+            decoder.save(out, dtype=decoder.storage)
+        print(f"recovery recorded in {out / 'decoder.json'}")
+        paths = plot_landscapes(result, plots, title=f"{decoder.latent_dim}D")
+    print(f"landscape plots: {paths[0].parent}/")
     return 0
 
 
+def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
+    """``(the decoder's run folder, or None for a bundled decoder; the folder of the evaluation)``:
+    ``--out``, else the run folder, else ``runs/evaluate/<name>`` (the package stays read-only)."""
+    source = Path(args.decoder)
+    folder = (source if source.is_dir() else source.parent) if source.exists() else None
+    if folder is not None and not _in_package(folder):
+        return folder, Path(args.out) if args.out else folder
+    return None, Path(args.out) if args.out else Path("runs/evaluate") / (folder.name if folder else args.decoder)
+
+
+def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool) -> PolicyDataset:
+    """The dataset recipe at ``path``; if there is none (a bundled decoder), the dataset of the
+    decoder card's recipe, generated and saved there."""
+    from .dataset import PolicyDataset, generate_dataset
+
+    if path.exists():
+        return PolicyDataset.load(path)
+    recipe = decoder.card["dataset"]
+    dataset = generate_dataset(decoder.card["family"], decoder.card["size"], recipe["n"], recipe["seed"],
+                               keep=recipe["keep"], k=recipe["k"], progress=progress)
+    dataset.save(path)
+    return dataset
+
+
+def _in_package(folder: Path) -> bool:
+    from importlib import resources
+
+    from .decoder import BUNDLE
+
+    with resources.as_file(resources.files(BUNDLE)) as root:
+        return folder.resolve().is_relative_to(Path(root).resolve())
+
+
 def _optimize(args: argparse.Namespace) -> int:
-    from .optimize import optimize
+    from .optimize import float32_values, optimize
 
     result = optimize(
         args.env_id,
@@ -87,21 +140,25 @@ def _optimize(args: argparse.Namespace) -> int:
         args.out,
         final_episodes=args.final_episodes,
         progress=not args.quiet,
+        overwrite=args.overwrite,
+        video=args.video,
     )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
     print(
-        f"solution: latent code {np.round(result.latent_code, 4).tolist()}; return over "
+        f"solution: latent code {float32_values(result.latent_code)}; return over "
         f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}"
     )
     print(f"learning curve, solution and summary in {result.out}/")
+    if args.video:
+        print(f"the solution's episode: {args.video}")
     return 0
 
 
 def _tasks(args: argparse.Namespace) -> int:
+    print(f"{'task id':<36} {'latent twin (action: a latent code)':<44} description")
     for name in FAMILY_NAMES:
-        spec = load_family(name)
-        for task in spec.tasks.values():
-            print(f"{task.env_id:<40} {task.description}")
+        for task in load_family(name).tasks.values():
+            print(f"{task.env_id:<36} {task.latent_env_id:<44} {task.description}")
     return 0
 
 
@@ -152,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
         "1e-3 for hopper and halfcheetah)",
     )
-    pre.add_argument("--out", required=True, help="output folder (resumed if it holds a partial run)")
+    pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
+                     "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)
 
@@ -163,8 +221,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the dataset's on every task of the family, print the performance recovery per task and "
         "write one landscape PNG per task.",
     )
-    ev.add_argument("decoder", help="a pretrain output folder, or a decoder.json/decoder.safetensors path")
-    ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder)")
+    ev.add_argument("decoder", help="a pretrain output folder, a decoder.json/decoder.safetensors path, or a bundled "
+                    "decoder name (e.g. mountaincar-medium-2d)")
+    ev.add_argument("--dataset", help="dataset recipe (default: dataset.npz beside the decoder; a bundled decoder's "
+                    "is generated again from its card into --out)")
+    ev.add_argument("--out", help="folder of the evaluation: the card with the recovery (and a copy of the decoder "
+                    "if it is not the decoder's folder) and plots/ (default: the decoder's folder; a bundled "
+                    "decoder: runs/evaluate/<name>)")
     ev.add_argument(
         "--box",
         choices=("minmax", "tukey", "iqr"),
@@ -172,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="latent box reading: range, Tukey fences or [Q1, Q3] of the training codes",
     )
     ev.add_argument("--seed", type=int, default=0, help="episode seed")
-    ev.add_argument("--plots", help="folder for the PNGs (default: plots/ beside the decoder)")
+    ev.add_argument("--plots", help="folder for the PNGs (default: plots/ in --out)")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(run=_evaluate)
 
@@ -190,11 +253,14 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
     opt.add_argument("--seed", type=int, default=0, help="seed of the search and its episodes")
     opt.add_argument("--final-episodes", type=int, default=100, help="episodes of the final evaluation")
-    opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>)")
+    opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>); refused if it "
+                     "holds another run, unless --overwrite")
+    opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
+    opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(run=_optimize)
 
-    tasks = sub.add_parser("tasks", help="list the registered task ids")
+    tasks = sub.add_parser("tasks", help="list the registered task ids and their latent twins")
     tasks.set_defaults(run=_tasks)
     return parser
 
@@ -203,7 +269,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as error:
+    except BrokenPipeError:  # the reader of stdout stopped early (e.g. | head): end quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except (ValueError, OSError) as error:
         print(f"latent-envs: error: {error}", file=sys.stderr)
         return 2
 

@@ -102,6 +102,11 @@ class Decoder:
         """Differentiable decode of ``(n, k)`` codes."""
         return self.network(z) * self.std + self.mean
 
+    @property
+    def storage(self) -> torch.dtype:
+        """The dtype of the weights file it was loaded from or last saved to (float32 if neither)."""
+        return {name: dtype for dtype, name in _STORAGE.items()}[self.card.get("storage", "float32")]
+
     # -- files ----------------------------------------------------------------------------------
     def save(self, folder: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Path:
         """Write ``decoder.safetensors`` and ``decoder.json`` into ``folder`` (atomically each).
@@ -207,12 +212,12 @@ def _jsonable(value: Any) -> Any:
 
 
 # -- bundled decoders ---------------------------------------------------------------------------
-_BUNDLE = "latent_envs.pretrained"
+BUNDLE = "latent_envs.pretrained"
 
 
 def list_pretrained() -> list[str]:
     """Names of the bundled decoders, ``<family>-<size>-<k>d`` (e.g. ``"hopper-medium-8d"``)."""
-    root = resources.files(_BUNDLE)
+    root = resources.files(BUNDLE)
     return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
 
 
@@ -222,7 +227,7 @@ def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     if isinstance(decoder, Decoder):
         return decoder
     if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
-        bundled = resources.files(_BUNDLE).joinpath(decoder)
+        bundled = resources.files(BUNDLE).joinpath(decoder)
         if not bundled.joinpath(CARD).is_file():
             raise ValueError(
                 f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path"
