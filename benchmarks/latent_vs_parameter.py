@@ -44,7 +44,7 @@ SUCCESS = 90.0
 
 def latent_pgpe(task: str, decoder: str, seed: int) -> dict:
     result = optimize(f"latent_envs/Latent{task}", decoder, "pgpe", seed=seed, out=OUT / "optimize" / f"{task}-{seed}",
-                      curve_episodes=0, progress=False)
+                      curve_episodes=0, progress=False, overwrite=True)
     return {"final_returns": result.final_returns.tolist(), "env_steps": result.env_steps}
 
 

@@ -37,6 +37,7 @@ class TaskSpec:
     description: str
     reward: Mapping[str, Any]
     terminates_when: str | None  #: name of a boolean feature, or ``None`` (time limit only)
+    reward_threshold: float | None = None  #: the return at which the task counts as solved, where one is set
 
     @property
     def env_id(self) -> str:
@@ -131,6 +132,7 @@ def load_family(name: str) -> FamilySpec:
             description=entry["description"],
             reward=MappingProxyType(dict(entry["reward"])),
             terminates_when=entry["terminates_when"],
+            reward_threshold=entry.get("reward_threshold"),
         )
         for task_id, entry in raw["tasks"].items()
     }

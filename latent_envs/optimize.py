@@ -38,7 +38,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ._io import atomic_write, run_lock, writable_folder
-from .catalogue import find_task
+from .catalogue import find_task, parse_task_id
 from .engine import evaluate
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PAPER_SETTINGS, PGPE
@@ -72,9 +72,8 @@ class OptimizeResult:
 
 def _latent_id(env_id: str) -> tuple[str, str]:
     """``(latent id, task id)`` of a latent id, or of a plain task id (taken as its twin)."""
-    short = env_id.split(":")[-1].removeprefix("latent_envs/")
     try:
-        task = find_task(short.removeprefix("Latent"))
+        task = find_task(parse_task_id(env_id)[0])
     except ValueError:
         raise ValueError(f"unknown latent task {env_id!r}; see latent_envs.list_tasks(latent=True)") from None
     return task.latent_env_id, task.id

@@ -234,9 +234,10 @@ def test_the_curve_shows_the_success_threshold(tmp_path, monkeypatch):
     plot_curve(curve, tmp_path / "a.png", "t", threshold=90.0)
     plot_curve(curve, tmp_path / "b.png", "t")
     assert lines == [90.0]
-    spec = gym.spec("latent_envs/MountainCarStandard-v0")
-    monkeypatch.setattr(spec, "reward_threshold", 90.0)
-    assert success_threshold("latent_envs/MountainCarStandard-v0") == 90.0
+    # the catalogue's threshold, registered with both ids (Gymnasium's MountainCarContinuous-v0 has 90 too)
+    assert success_threshold("latent_envs/MountainCarStandard-v0") == 90.0 == gym.spec("MountainCarContinuous-v0").reward_threshold
+    assert gym.spec("latent_envs/LatentMountainCarStandard-v0").reward_threshold == 90.0
+    assert success_threshold("latent_envs/MountainCarSpeed-v0") is None
     lines.clear()
     optimize(generations=1, out=tmp_path / "run", final_episodes=1, curve_episodes=0)
     assert lines == [90.0]

@@ -52,6 +52,7 @@ def register_tasks() -> None:
                     entry_point=f"{env_cls.__module__}:{env_cls.__name__}",
                     kwargs={"task": task.id},
                     max_episode_steps=spec.max_episode_steps,
+                    reward_threshold=task.reward_threshold,
                 )
             if task.latent_env_id not in gym.registry:
                 gym.register(
@@ -59,6 +60,7 @@ def register_tasks() -> None:
                     entry_point="latent_envs.latent_env:LatentActionEnv",
                     vector_entry_point="latent_envs.latent_env:LatentVectorEnv",
                     kwargs={"env": task.env_id, "decoder": spec.latent_decoder},
+                    reward_threshold=task.reward_threshold,  # the reward is a mean return of the task
                 )
 
 
