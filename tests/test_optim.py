@@ -235,7 +235,8 @@ def test_the_curve_shows_the_success_threshold(tmp_path, monkeypatch):
     plot_curve(curve, tmp_path / "b.png", "t")
     assert lines == [90.0]
     # the catalogue's threshold, registered with both ids (Gymnasium's MountainCarContinuous-v0 has 90 too)
-    assert success_threshold("latent_envs/MountainCarStandard-v0") == 90.0 == gym.spec("MountainCarContinuous-v0").reward_threshold
+    assert success_threshold("latent_envs/MountainCarStandard-v0") == 90.0
+    assert gym.spec("MountainCarContinuous-v0").reward_threshold == 90.0
     assert gym.spec("latent_envs/LatentMountainCarStandard-v0").reward_threshold == 90.0
     assert success_threshold("latent_envs/MountainCarSpeed-v0") is None
     lines.clear()
