@@ -59,12 +59,6 @@ def action_error(action: Any, space: Any) -> str:
     return f"action must be finite, got {action!r}"
 
 
-def single(features: Features) -> dict[str, Any]:
-    """The features of a batch of one as those of one step: numpy scalars (copies, for a
-    feature with more dimensions)."""
-    return {k: v[0] if v.ndim == 1 else v[0].copy() for k, v in features.items()}
-
-
 class Simulator(ABC):
     """A fixed number of episode *slots* of one family, stepped together.
 

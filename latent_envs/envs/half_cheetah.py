@@ -60,23 +60,23 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
 
     @staticmethod
     def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.concatenate([qpos[:, 1:], qvel], axis=1)
+        return np.concatenate([qpos[..., 1:], qvel], axis=-1)
 
     @staticmethod
     def start_memory(qpos: np.ndarray, qvel: np.ndarray) -> Memory:
-        n = len(qpos)
-        return {"pitch0": qpos[:, 2].copy(), "front_turns": np.zeros(n), "back_turns": np.zeros(n)}
+        zeros = np.zeros(qpos.shape[:-1])
+        return {"pitch0": qpos[..., 2].copy(), "front_turns": zeros, "back_turns": zeros}
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
         qpos = after["qpos"]
-        turns = (qpos[:, 2] - memory["pitch0"]) / TURN
+        turns = (qpos[..., 2] - memory["pitch0"]) / TURN
         front, back = np.floor(turns), np.floor(-turns)
         features = {
-            "x_velocity": (qpos[:, 0] - before["qpos"][:, 0]) / params["dt"],
+            "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
             "pitch_turns": turns,
-            "new_front_flip": (front > memory["front_turns"]).astype(np.float64),
-            "new_back_flip": (back > memory["back_turns"]).astype(np.float64),
+            "new_front_flip": (front > memory["front_turns"]) * 1.0,
+            "new_back_flip": (back > memory["back_turns"]) * 1.0,
         }
         memory = {
             "pitch0": memory["pitch0"],

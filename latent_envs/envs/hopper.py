@@ -60,22 +60,22 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
 
     @staticmethod
     def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.concatenate([qpos[:, 1:], np.clip(qvel, -10, 10)], axis=1)
+        return np.concatenate([qpos[..., 1:], np.clip(qvel, -10, 10)], axis=-1)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
         qpos, qvel = after["qpos"], after["qvel"]
-        z, angle = qpos[:, 1], qpos[:, 2]
-        state = np.concatenate([qpos[:, 2:], qvel], axis=1)
+        z, angle = qpos[..., 1], qpos[..., 2]
+        state = np.concatenate([qpos[..., 2:], qvel], axis=-1)
         (s_lo, s_hi), (z_lo, z_hi), (a_lo, a_hi) = (
             params["healthy_state_range"], params["healthy_z_range"], params["healthy_angle_range"])
         healthy = (
-            np.all((s_lo < state) & (state < s_hi), axis=1)
+            np.all((s_lo < state) & (state < s_hi), axis=-1)
             & (z_lo < z) & (z < (np.inf if z_hi is None else z_hi))
             & (a_lo < angle) & (angle < a_hi)
         )
         features = {
-            "x_velocity": (qpos[:, 0] - before["qpos"][:, 0]) / params["dt"],
+            "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
             "z": z.copy(),
             "unhealthy": ~healthy,
         }

@@ -2,10 +2,12 @@
 
 A family subclasses Gymnasium's own env (``HopperEnv``, ...) for its model, reset and
 rendering, and :class:`MujocoTaskEnv` for the behavioural step. It writes its observation and
-features once, as static functions of batched ``qpos``/``qvel`` (and any derived MjData fields
-it names in ``derived_fields``); the env calls them with a batch of one, :class:`MujocoSimulator`
-with the running episodes of a ``Batch``. ``Batch`` steps are bit-identical to ``mj_step`` on
-one ``MjData``, so the two paths agree exactly.
+features once, as static functions of ``qpos``/``qvel`` (and any derived MjData fields it names
+in ``derived_fields``) with any leading batch shape: they index the last axes (``qpos[..., 0]``)
+and reduce over ``axis=-1``. :class:`MujocoSimulator` calls them with the ``(n, ...)`` fields of
+the running episodes of a ``Batch``; the env with its own ``MjData`` fields, unbatched, so that
+its features are numpy scalars and a step pays scalar operations, not array calls. ``Batch``
+steps are bit-identical to ``mj_step`` on one ``MjData``, so the two paths agree exactly.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ from gymnasium.error import ResetNeeded
 
 from ..catalogue import load_family
 from ..rewards import Features
-from .base import Simulator, Slots, Task, action_error, single
+from .base import Simulator, Slots, Task, action_error
 
-State = Mapping[str, np.ndarray]  # "qpos" (n, nq), "qvel" (n, nv) and the family's derived fields
+State = Mapping[str, np.ndarray]  # "qpos" ([n,] nq), "qvel" ([n,] nv) and the family's derived fields
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps
 
 
@@ -95,13 +97,13 @@ class MujocoTaskEnv:
     def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
         return {"dt": dt, **load_family(cls.family).parameters}
 
-    # -- Gymnasium env, batch of one ---------------------------------------------------------
+    # -- Gymnasium env: one state, without a batch axis ---------------------------------------
     def _get_obs(self) -> np.ndarray:
-        return self.observe(self.data.qpos[None], self.data.qvel[None])[0]
+        return self.observe(self.data.qpos, self.data.qvel)
 
     def reset_model(self) -> np.ndarray:
         obs = super().reset_model()
-        self._memory = self.start_memory(self.data.qpos[None], self.data.qvel[None])
+        self._memory = self.start_memory(self.data.qpos, self.data.qvel)
         return obs
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -109,15 +111,14 @@ class MujocoTaskEnv:
             raise ValueError(action_error(action, self.action_space))
         if self._memory is None:
             raise ResetNeeded("call reset() before step()")
-        before = {"qpos": self.data.qpos[None].copy()}
+        before = {"qpos": self.data.qpos.copy()}
         self.do_simulation(action, self.frame_skip)
-        after = {name: getattr(self.data, name)[None] for name in ("qpos", "qvel", *self.derived_fields)}
+        after = {name: getattr(self.data, name) for name in ("qpos", "qvel", *self.derived_fields)}
         features, self._memory = self.measure(before, after, self._memory, self._params)
-        info = single(features)
-        reward, terminated = self.task.score(info)  # on scalars: cheaper than on arrays of one
+        reward, terminated = self.task.score(features)
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), float(reward), bool(terminated), False, info
+        return self._get_obs(), float(reward), bool(terminated), False, features
 
 
 class MujocoSimulator(Simulator):

@@ -14,6 +14,12 @@ from ..rewards import Features
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 
 
+def _components(x: np.ndarray) -> tuple[np.ndarray, ...] | list[float]:
+    """The entries of the last axis of ``x``: ``(n,)`` arrays for a batch, Python floats for
+    one vector (the same float64 arithmetic, without numpy's per-call cost)."""
+    return x.tolist() if x.ndim == 1 else tuple(x[..., i] for i in range(x.shape[-1]))
+
+
 class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
     """Reacher (two-jointed planar arm) with a behavioural task.
 
@@ -74,22 +80,22 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
 
     @staticmethod
     def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        theta = qpos[:, :2]
-        return np.concatenate([np.cos(theta), np.sin(theta), qvel[:, :2]], axis=1)
+        theta = qpos[..., :2]
+        return np.concatenate([np.cos(theta), np.sin(theta), qvel[..., :2]], axis=-1)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
         tip, root = params["tip"], params["root"]
-        cvel = after["cvel"][:, tip]  # (n, 6): angular, linear at the root's subtree com
-        pos = after["xpos"][:, tip]
-        ox, oy, oz = (pos - after["subtree_com"][:, root]).T
-        wx, wy, wz = cvel[:, 0], cvel[:, 1], cvel[:, 2]
+        cvel = after["cvel"][..., tip, :]  # angular, linear at the root's subtree com
+        pos = after["xpos"][..., tip, :]
+        ox, oy, oz = _components(pos - after["subtree_com"][..., root, :])
+        wx, wy, wz, lx, ly, lz = _components(cvel)
         # the linear velocity shifted to the body origin: lin - offset x omega (written out:
-        # np.cross and np.linalg.norm cost microseconds each on a batch of one)
-        vx = cvel[:, 3] - (oy * wz - oz * wy)
-        vy = cvel[:, 4] - (oz * wx - ox * wz)
-        vz = cvel[:, 5] - (ox * wy - oy * wx)
-        rx, ry = (pos - after["xpos"][:, params["base"]])[:, :2].T
+        # np.cross and np.linalg.norm cost microseconds each on a single state)
+        vx = lx - (oy * wz - oz * wy)
+        vy = ly - (oz * wx - ox * wz)
+        vz = lz - (ox * wy - oy * wx)
+        rx, ry, _ = _components(pos - after["xpos"][..., params["base"], :])
         radius = np.sqrt(rx * rx + ry * ry)
         features = {
             "fingertip_speed": np.sqrt(vx * vx + vy * vy + vz * vz),
