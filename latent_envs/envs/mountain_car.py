@@ -126,7 +126,8 @@ class MountainCarEnv(Continuous_MountainCarEnv):
         if self.state is None:
             raise ResetNeeded("call reset() before step()")
         obs = super().step(action)[0]  # Gymnasium's physics; its reward and termination are replaced
-        features = measure(obs[0], obs[1], action[0], self._params)
+        position, velocity = obs.tolist()  # Python floats: the same values, scalar arithmetic
+        features = measure(position, velocity, action.item(), self._params)
         reward, terminated = self.task.score(features)
         return obs, float(reward), bool(terminated), False, features
 
