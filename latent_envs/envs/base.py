@@ -42,7 +42,8 @@ class Task:
         """``(n,)`` bool: the episodes this step ends (a scalar for the features of one step)."""
         name = self.spec.terminates_when
         if name is None:
-            return np.zeros(np.shape(next(iter(features.values())))[:1], dtype=bool)
+            first = next(iter(features.values()))
+            return np.zeros(first.shape[:1], dtype=bool) if getattr(first, "ndim", 0) else np.False_
         return features[name]
 
     def score(self, features: Features) -> tuple[np.ndarray, np.ndarray]:

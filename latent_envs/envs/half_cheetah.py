@@ -71,7 +71,7 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
         qpos = after["qpos"]
         turns = (qpos[..., 2] - memory["pitch0"]) / TURN
-        front, back = np.floor(turns), np.floor(-turns)
+        front, back = turns // 1.0, -turns // 1.0  # floor, as operators: cheap on scalars too
         features = {
             "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
             "pitch_turns": turns,
