@@ -62,6 +62,17 @@ class TrainConfig:
             raise ValueError(f"invalid training settings: {', '.join(bad)}")
 
 
+def encoder_network(num_params: int, latent_dim: int) -> nn.Sequential:
+    """The encoder ``P -> 25 (ELU) -> 10 -> k`` (of standardised parameters)."""
+    return nn.Sequential(nn.Linear(num_params, 25), nn.ELU(), nn.Linear(25, 10), nn.Linear(10, latent_dim))
+
+
+def decoder_network(latent_dim: int, num_params: int) -> nn.Sequential:
+    """The decoder ``k -> 10 (ELU) -> 25 -> P`` (to standardised parameters); a saved
+    :class:`~latent_envs.Decoder` holds its weights."""
+    return nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
+
+
 class BehaviourAutoencoder(nn.Module):
     """``encode: theta -> z`` and ``decode: z -> theta`` for ``P``-parameter policies."""
 
@@ -69,8 +80,8 @@ class BehaviourAutoencoder(nn.Module):
         super().__init__()
         self.register_buffer("mean", mean.clone().float())
         self.register_buffer("std", std.clone().float())
-        self.encoder = nn.Sequential(nn.Linear(num_params, 25), nn.ELU(), nn.Linear(25, 10), nn.Linear(10, latent_dim))
-        self.decoder = nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
+        self.encoder = encoder_network(num_params, latent_dim)
+        self.decoder = decoder_network(latent_dim, num_params)
 
     def encode(self, theta: torch.Tensor) -> torch.Tensor:
         return self.encoder((theta - self.mean) / self.std)

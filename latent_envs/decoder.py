@@ -23,6 +23,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from ._io import atomic_write
+from .autoencoder import decoder_network
 from .policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
@@ -31,10 +32,6 @@ FORMAT = "latent-envs-decoder/1"
 BOXES = ("minmax", "tukey", "iqr")
 DEFAULT_BOX = "minmax"
 _STORAGE = {torch.float32: "float32", torch.float16: "float16"}
-
-
-def _network(latent_dim: int, num_params: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
 
 
 class Decoder:
@@ -184,7 +181,7 @@ class Decoder:
         family = policy_family(card["family"], card["size"])
         if family.num_params != p:
             raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
-        network = _network(k, p)
+        network = decoder_network(k, p)
         state = {key.removeprefix("network."): v for key, v in tensors.items() if key.startswith("network.")}
         try:
             network.load_state_dict(state)
