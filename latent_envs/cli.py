@@ -31,10 +31,10 @@ def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
 
     _check_counts(args, n=1, episodes=1, seed=0)
-    family = policy_family(args.env, args.policy)
-    tasks = list_tasks(args.env) if args.task is None else args.task
-    print(f"{args.n} random {args.policy} policies ({family.num_params} parameters, U[-1, 1)) "
-          f"of seed {args.seed} on {args.env}, {args.episodes} episode(s) each")
+    family = policy_family(args.family, args.size)
+    tasks = list_tasks(args.family) if args.task is None else args.task
+    print(f"{args.n} random {args.size} policies ({family.num_params} parameters, U[-1, 1)) "
+          f"of seed {args.seed} on {args.family}, {args.episodes} episode(s) each")
     policies = family.init(args.seed, range(args.n))
     start = time.perf_counter()
     result = evaluate(tasks, policies, policy=family, episodes=args.episodes, seed=args.seed,
@@ -51,10 +51,12 @@ def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
     from .pretrain import finished_run, pretrain
 
+    if args.family is None:
+        raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)})")
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
-    decoder = pretrain(args.env, args.policy, args.n, args.latent_dim, args.seed, args.out,
+    decoder = pretrain(args.family, args.size, args.n, args.latent_dim, args.seed, args.out,
                        keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
     losses = decoder.card["losses"]
     if done is not None:
@@ -132,7 +134,7 @@ def _optimize(args: argparse.Namespace) -> int:
     from .optimize import float32_values, optimize
 
     result = optimize(
-        args.env_id,
+        args.family_id,
         args.decoder,
         args.algo,
         args.generations,
@@ -162,6 +164,27 @@ def _tasks(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Renamed(argparse.Action):
+    """An old spelling of an option: it sets the new one's value and says it is deprecated."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        new = "--" + self.dest
+        print(f"latent-envs: {option_string} is deprecated and will be removed in the next release: use {new}",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _family_options(parser: argparse.ArgumentParser, required: bool) -> None:
+    """``--family`` and ``--size``, and their deprecated spellings ``--env`` and ``--policy``
+    (a required ``--family`` is checked by the command, since ``--env`` may stand for it)."""
+    parser.add_argument("--family", choices=FAMILY_NAMES, default=None if required else "mountaincar",
+                        help="environment family" + (" (required)" if required else " (default mountaincar)"))
+    parser.add_argument("--size", default="medium", help="policy size: small, medium or large")
+    parser.add_argument("--env", dest="family", choices=FAMILY_NAMES, action=_Renamed, help=argparse.SUPPRESS)
+    parser.add_argument("--policy", dest="size", action=_Renamed, help=argparse.SUPPRESS)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .autoencoder import TrainConfig
     from .optimize import ALGOS, QUICK_TRIAL
@@ -178,8 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Draw N random policies (every parameter U[-1, 1), seeded) and evaluate "
         "them for full episodes on every task of an environment family with the batched engine.",
     )
-    random.add_argument("--env", choices=FAMILY_NAMES, default="mountaincar", help="environment family")
-    random.add_argument("--policy", default="medium", help="policy size: small, medium or large")
+    _family_options(random, required=False)
     random.add_argument("--n", type=int, default=10_000, help="number of policies (default 10000)")
     random.add_argument("--episodes", type=int, default=1, help="episodes per policy")
     random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes")
@@ -194,8 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
         "on the family's probe states), and train the behavioural autoencoder; writes the dataset "
         "recipe, per-epoch checkpoints and the decoder into --out, and resumes a partial run there.",
     )
-    pre.add_argument("--env", choices=FAMILY_NAMES, required=True, help="environment family")
-    pre.add_argument("--policy", default="medium", help="policy size: small, medium or large")
+    _family_options(pre, required=True)
     pre.add_argument("--n", type=int, default=10_000, help="policies generated before filtering")
     pre.add_argument("--latent-dim", type=int, default=2, help="latent dimension k")
     pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training")

@@ -98,8 +98,8 @@ def _resolve_tasks(tasks: str | Sequence[str]) -> list[Task]:
 
 def _resolve_policy(family: str, num_params: int, policy: str | MLPPolicyFamily | None) -> MLPPolicyFamily:
     if isinstance(policy, MLPPolicyFamily):
-        if policy.env_family != family:
-            raise ValueError(f"policy family {policy!r} is for {policy.env_family}, the tasks are {family}")
+        if policy.family != family:
+            raise ValueError(f"policy family {policy!r} is for {policy.family}, the tasks are {family}")
         return policy
     if policy is not None:
         return policy_family(family, policy)

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from ._deprecation import deprecated
 from .catalogue import load_family
 
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
@@ -32,7 +33,7 @@ class MLPPolicyFamily:
     """All MLP policies of one shape for one environment family.
 
     Args:
-        env_family: ``"mountaincar"``, ``"reacher"``, ``"hopper"`` or ``"halfcheetah"``.
+        family: a catalogue family, e.g. ``"mountaincar"`` (see :data:`latent_envs.FAMILY_NAMES`).
         size: a size name of the catalogue (``"small"``, ``"medium"``, ``"large"``).
 
     Example::
@@ -43,11 +44,11 @@ class MLPPolicyFamily:
         torch.Size([8, 5, 1])
     """
 
-    def __init__(self, env_family: str, size: str):
-        spec = load_family(env_family)
+    def __init__(self, family: str, size: str):
+        spec = load_family(family)
         if size not in spec.policy_sizes:
-            raise ValueError(f"unknown policy size {size!r} for {env_family}; known: {', '.join(spec.policy_sizes)}")
-        self.env_family = env_family
+            raise ValueError(f"unknown policy size {size!r} for {family}; known: {', '.join(spec.policy_sizes)}")
+        self.family = family
         self.size = size
         self.hidden = spec.policy_sizes[size]
         self.observation_dim = spec.observation_dim
@@ -61,7 +62,13 @@ class MLPPolicyFamily:
         self.obs_std = (high - low) / math.sqrt(12.0)
 
     def __repr__(self) -> str:
-        return f"MLPPolicyFamily({self.env_family!r}, {self.size!r}: {list(self.hidden)}, P={self.num_params})"
+        return f"MLPPolicyFamily({self.family!r}, {self.size!r}: {list(self.hidden)}, P={self.num_params})"
+
+    @property
+    def env_family(self) -> str:
+        """Deprecated spelling of :attr:`family`."""
+        deprecated("MLPPolicyFamily.env_family", "MLPPolicyFamily.family")
+        return self.family
 
     # -- parameters ---------------------------------------------------------------------------
     def init(self, seed: int, indices: int | Sequence[int] | np.ndarray) -> np.ndarray:
@@ -229,7 +236,17 @@ class _MLPActions(torch.autograd.Function):
         return None, grad, dx
 
 
+def policy_family(family: str | None = None, size: str = "medium", *, env_family: str | None = None) -> MLPPolicyFamily:
+    """The (cached) :class:`MLPPolicyFamily` of ``family`` and ``size`` (``env_family``: the
+    deprecated spelling of ``family``)."""
+    if env_family is not None:
+        deprecated("policy_family(env_family=...)", "policy_family(family=...)")
+        family = env_family
+    if family is None:
+        raise TypeError("policy_family() needs a family, e.g. policy_family('mountaincar', 'medium')")
+    return _policy_family(family, size)
+
+
 @functools.cache
-def policy_family(env_family: str, size: str = "medium") -> MLPPolicyFamily:
-    """The (cached) :class:`MLPPolicyFamily` of ``env_family`` and ``size``."""
-    return MLPPolicyFamily(env_family, size)
+def _policy_family(family: str, size: str) -> MLPPolicyFamily:
+    return MLPPolicyFamily(family, size)

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 
 from . import __version__
+from ._deprecation import deprecated
 from ._io import run_lock
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
 from .dataset import PolicyDataset, check_recipe, generate_dataset
@@ -34,7 +35,7 @@ LEGACY_CHECKPOINT = "checkpoint.pt"
 
 
 def pretrain(
-    env: str,
+    family: str | None = None,
     size: str = "medium",
     n: int = 10_000,
     latent_dim: int = 2,
@@ -44,23 +45,32 @@ def pretrain(
     k: int = 15,
     config: TrainConfig | None = None,
     progress: bool | None = None,
+    *,
+    env: str | None = None,
 ) -> Decoder:
-    """Run (or resume) the pipeline; return the final decoder, also saved in ``out``.
+    """Run (or resume) the pipeline for a ``family`` and policy ``size``; return the final
+    decoder, also saved in ``out``.
 
     ``config`` holds the training settings other than ``latent_dim`` and ``seed``, which
-    always come from the arguments of the same name.
+    always come from the arguments of the same name. ``env`` is the deprecated spelling of
+    ``family``.
     """
+    if env is not None:
+        deprecated("pretrain(env=...)", "pretrain(family=...)")
+        family = env
+    if family is None:
+        raise TypeError("pretrain() needs a family, e.g. pretrain('mountaincar', 'medium', out=...)")
     out = Path(out)
-    config = resolve_config(replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed), env)
+    config = resolve_config(replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed), family)
     if config.epochs < 1:
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
-    policy_family(env, size)  # a ValueError for an unknown family or size
+    policy_family(family, size)  # a ValueError for an unknown family or size
     check_recipe(n, keep, k)
     with run_lock(out):
         if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
             raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
                              "(unsafe); remove it to train afresh, or use another --out")
-        dataset = _dataset(out / "dataset.npz", env, size, n, seed, keep, k, progress)
+        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress)
         if finished_run(out, config.epochs) is not None:
             read_checkpoint(out / CHECKPOINT, config, dataset)  # a ValueError if of other settings
             return Decoder.load(out)
@@ -92,17 +102,17 @@ def _card_epochs(card: Path) -> int | None:
         return None
 
 
-def _dataset(path: Path, env: str, size: str, n: int, seed: int, keep: float, k: int,
+def _dataset(path: Path, family: str, size: str, n: int, seed: int, keep: float, k: int,
              progress: bool | None) -> PolicyDataset:
     """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
     if path.exists():
         dataset = PolicyDataset.load(path)
-        wanted = (env, size, seed, n, keep, k)
+        wanted = (family, size, seed, n, keep, k)
         found = (dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k)
         if found != wanted:
             raise ValueError(f"{path} holds a dataset {found}, not {wanted}; use another --out")
         return dataset
-    dataset = generate_dataset(env, size, n, seed, keep=keep, k=k, progress=progress)
+    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress)
     dataset.save(path)
     return dataset
 

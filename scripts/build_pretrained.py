@@ -55,7 +55,7 @@ class Spec:
     @property
     def command(self) -> str:
         lr = "" if self.lr is None else f" --lr {self.lr:g}"
-        return (f"latent-envs pretrain --env {self.family} --policy {self.size} --n {self.n} "
+        return (f"latent-envs pretrain --family {self.family} --size {self.size} --n {self.n} "
                 f"--latent-dim {self.latent_dim} --seed {self.seed}{lr} --out runs/pretrained/{self.name}")
 
 

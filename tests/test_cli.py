@@ -12,7 +12,7 @@ from latent_envs.decoder import CARD, Decoder
 
 
 def test_random_prints_a_table_for_every_task(capsys):
-    assert main(["random", "--env", "reacher", "--n", "20", "--quiet"]) == 0
+    assert main(["random", "--family", "reacher", "--n", "20", "--quiet"]) == 0
     out = capsys.readouterr().out
     for task in ("ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0"):
         assert task in out
@@ -20,7 +20,7 @@ def test_random_prints_a_table_for_every_task(capsys):
 
 
 def test_errors_are_reported_not_raised(capsys):
-    assert main(["random", "--env", "hopper", "--policy", "huge", "--n", "2", "--quiet"]) == 2
+    assert main(["random", "--family", "hopper", "--size", "huge", "--n", "2", "--quiet"]) == 2
     assert "unknown policy size 'huge'" in capsys.readouterr().err
 
 
@@ -36,7 +36,7 @@ def test_console_script_help_lists_the_commands():
 
 @pytest.mark.parametrize("option, value", [("--n", "-5"), ("--n", "0"), ("--episodes", "0"), ("--seed", "-1")])
 def test_random_refuses_counts_below_one_before_printing(capsys, option, value):
-    assert main(["random", "--env", "mountaincar", option, value, "--quiet"]) == 2
+    assert main(["random", "--family", "mountaincar", option, value, "--quiet"]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and f"latent-envs: error: {option} must be at least" in captured.err
 
@@ -73,3 +73,26 @@ def test_evaluate_with_unwritable_plots_fails_before_writing_the_card(tmp_path, 
     monkeypatch.setattr("latent_envs.latent_space.evaluate", lambda *a, **k: pytest.fail("evaluated"))
     assert main(["evaluate", str(out), "--dataset", str(dataset), "--plots", "/proc/x", "--quiet"]) == 2
     assert "/proc/x" in capsys.readouterr().err and (out / CARD).read_bytes() == card
+
+
+def test_family_and_size_with_their_deprecated_spellings(capsys, tmp_path):
+    assert main(["random", "--family", "reacher", "--size", "small", "--n", "4", "--quiet"]) == 0
+    new = capsys.readouterr()
+    assert "small policies" in new.out and "on reacher" in new.out and "deprecated" not in new.err
+    assert main(["random", "--env", "reacher", "--policy", "small", "--n", "4", "--quiet"]) == 0
+    old = capsys.readouterr()
+    assert old.out.splitlines()[0] == new.out.splitlines()[0]
+    assert "--env is deprecated" in old.err and "use --family" in old.err and "--policy is deprecated" in old.err
+    assert main(["pretrain", "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "pretrain needs --family" in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def test_deprecated_api_spellings_warn_and_still_work():
+    from latent_envs import policy_family
+
+    with pytest.warns(DeprecationWarning, match=r"policy_family\(env_family=...\) is deprecated"):
+        assert policy_family(env_family="hopper", size="small") is policy_family("hopper", "small")
+    with pytest.warns(DeprecationWarning, match="env_family is deprecated.*use MLPPolicyFamily.family"):
+        assert policy_family("hopper").env_family == "hopper"
+    with pytest.warns(DeprecationWarning, match=r"pretrain\(env=...\) is deprecated"), pytest.raises(ValueError):
+        latent_envs.pretrain(env="hopper", size="huge")  # warns, then refuses the size before writing

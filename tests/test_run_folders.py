@@ -22,7 +22,7 @@ from latent_envs.decoder import CARD, Decoder
 from latent_envs.latent_space import dataset_returns
 from latent_envs.pretrain import CHECKPOINT, pretrain
 
-RECIPE = {"env": "mountaincar", "size": "small", "n": 60, "latent_dim": 1, "seed": 0}
+RECIPE = {"family": "mountaincar", "size": "small", "n": 60, "latent_dim": 1, "seed": 0}
 
 
 class Payload:
@@ -62,7 +62,7 @@ def test_a_pickle_checkpoint_in_the_run_folder_is_never_loaded(finished, tmp_pat
         folder.mkdir()
         shutil.copy(finished / "dataset.npz", folder)
         torch.save({"config": Payload(target)}, folder / name)
-        assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "60", "--latent-dim", "1",
+        assert main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "1",
                      "--epochs", "2", "--out", str(folder), "--quiet"]) == 2
         assert str(folder / name) in capsys.readouterr().err
         assert not target.exists()
@@ -74,7 +74,7 @@ def test_a_damaged_checkpoint_is_a_clear_error_naming_it(finished, tmp_path, cap
     path = folder / CHECKPOINT
     data = path.read_bytes()
     path.write_bytes({"truncate": data[: len(data) // 2], "garbage": os.urandom(4096), "empty": b""}[damage])
-    assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "60", "--latent-dim", "1",
+    assert main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "1",
                  "--epochs", "3", "--out", str(folder), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("latent-envs: error:") and str(path) in err and "Traceback" not in err
@@ -146,7 +146,7 @@ def test_a_second_writer_of_a_run_folder_is_refused(finished, tmp_path, capsys):
     folder = run_copy(finished, tmp_path)
     card = (folder / CARD).read_bytes()
     with run_lock(folder):
-        assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "60", "--latent-dim", "2",
+        assert main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "2",
                      "--epochs", "2", "--out", str(folder), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert str(folder) in err and f"pid {os.getpid()}" in err
@@ -186,7 +186,7 @@ def test_rerunning_a_finished_pretrain_leaves_it_untouched(finished, tmp_path, c
     decoder.card["recovery"] = {"box": "minmax", "tasks": {"MountainCarStandard-v0": 0.5}}
     decoder.save_card(folder)
     files = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file() and p.name != LOCK_NAME}
-    assert main(["pretrain", "--env", "mountaincar", "--policy", "small", "--n", "60", "--latent-dim", "1",
+    assert main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "1",
                  "--epochs", "2", "--out", str(folder), "--quiet"]) == 0
     assert "finished" in capsys.readouterr().out
     assert {p: p.read_bytes() for p in files} == files
@@ -204,7 +204,7 @@ def test_a_finished_pretrain_extends_to_more_epochs(finished, tmp_path):
     np.testing.assert_array_equal(Decoder.load(folder / "best").decode(z), best)
 
 
-@pytest.mark.parametrize("bad", [{"keep": 1.5}, {"size": "huge"}, {"n": 10}, {"latent_dim": 0}, {"env": "pong"},
+@pytest.mark.parametrize("bad", [{"keep": 1.5}, {"size": "huge"}, {"n": 10}, {"latent_dim": 0}, {"family": "pong"},
                                  {"config": TrainConfig(epochs=0)}])
 def test_pretrain_with_invalid_arguments_creates_no_folder(tmp_path, bad):
     with pytest.raises(ValueError):
