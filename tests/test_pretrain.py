@@ -499,28 +499,9 @@ def test_pretrain_resumes_and_refuses_other_arguments(pretrained, tmp_path):
     reloaded = Decoder.load(folder)
     z = np.random.default_rng(2).standard_normal((10, 2))
     np.testing.assert_array_equal(reloaded.decode(z), decoder.decode(z))
-    with pytest.raises(ValueError, match="dataset"):
-        pretrain(
-            "mountaincar",
-            "small",
-            n=301,
-            latent_dim=2,
-            seed=0,
-            out=folder,
-            config=TrainConfig(epochs=2),
-            progress=False,
-        )
-    with pytest.raises(ValueError, match="checkpoint"):
-        pretrain(
-            "mountaincar",
-            "small",
-            n=300,
-            latent_dim=3,
-            seed=0,
-            out=folder,
-            config=TrainConfig(epochs=2),
-            progress=False,
-        )
+    for other, refused in (({"n": 301, "latent_dim": 2}, "dataset"), ({"n": 300, "latent_dim": 3}, "checkpoint")):
+        with pytest.raises(ValueError, match=refused):
+            pretrain("mountaincar", "small", **other, seed=0, out=folder, config=TrainConfig(epochs=2), progress=False)
 
 
 # -- 7. latent space ------------------------------------------------------------------------------
