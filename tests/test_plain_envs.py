@@ -51,3 +51,14 @@ def test_mujoco_keywords_are_honoured_or_refused():
         gym.make("latent_envs/ReacherSpeed-v0", frame_skip=5)
     env = gym.make("latent_envs/ReacherSpeed-v0", width=64, height=48)  # rendering keywords pass through
     assert env.unwrapped.width == 64 and env.unwrapped.height == 48
+
+
+def test_a_task_env_with_the_gymnasium_env_first_is_refused_at_class_creation():
+    from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+
+    from latent_envs.envs.mujoco import MujocoTaskEnv
+
+    with pytest.raises(TypeError, match="must subclass MujocoTaskEnv before a Gymnasium MuJoCo env"):
+        type("Wrong", (HopperEnv, MujocoTaskEnv), {"family": "hopper"})
+    with pytest.raises(TypeError, match="must subclass MujocoTaskEnv before"):
+        type("NoMujoco", (MujocoTaskEnv,), {"family": "hopper"})

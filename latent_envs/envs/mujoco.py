@@ -20,6 +20,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 from gymnasium import logger, spaces, utils
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.error import ResetNeeded
 
 from ..catalogue import load_family
@@ -64,6 +65,13 @@ class MujocoTaskEnv:
 
     family: ClassVar[str]
     derived_fields: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        mro = cls.__mro__
+        if MujocoEnv not in mro or mro.index(MujocoTaskEnv) > mro.index(MujocoEnv):
+            raise TypeError(f"{cls.__name__} must subclass MujocoTaskEnv before a Gymnasium MuJoCo env, e.g. "
+                            f"class {cls.__name__}(MujocoTaskEnv, HopperEnv): its step, reset and observation win")
 
     def __init__(self, task: str, **kwargs: Any):
         self.task = Task.from_id(task, self.family)
