@@ -11,7 +11,7 @@ over a fresh subset of M' = 1000 probe states at every step. Adam, batch 64, 50 
 ReduceLROnPlateau halving the rate after 15 epochs without improvement of the loss on a 20%
 hold-out. The learning rate is the family's catalogue entry ``autoencoder_lr``: the paper's
 1e-4 for Mountain Car and Reacher, 1e-3 for Hopper and HalfCheetah, whose decoders collapse to
-state-independent actions at 1e-4 (docs/results.md). Every epoch ends with an atomic
+state-independent actions at 1e-4 (docs/pretraining.md). Every epoch ends with an atomic
 checkpoint (:func:`save_checkpoint`: safetensors and JSON, no pickle), so a run resumes where
 it stopped, to as many epochs as asked, and reaches the same decoder as an uninterrupted one.
 """

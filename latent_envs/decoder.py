@@ -28,7 +28,7 @@ from .policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
 FORMAT = "latent-envs-decoder/1"
-#: Readings of the paper's "interquartile range for each dimension" (see docs/results.md)
+#: Readings of the paper's "interquartile range for each dimension" (see docs/pretraining.md)
 BOXES = ("minmax", "tukey", "iqr")
 DEFAULT_BOX = "minmax"
 _STORAGE = {torch.float32: "float32", torch.float16: "float16"}

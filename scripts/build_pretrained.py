@@ -64,7 +64,7 @@ class Spec:
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
 # Every decoder trains at its family's catalogue rate (tasks/*.json "autoencoder_lr"): the paper's 1e-4 for
 # Mountain Car and Reacher; 1e-3 for Hopper and HalfCheetah, whose decoders collapse towards policies that act
-# alike in every state at 1e-4 (benchmarks/learning_rate.py, docs/results.md). Those were built with an explicit
+# alike in every state at 1e-4 (benchmarks/learning_rate.py, docs/pretraining.md). Those were built with an explicit
 # --lr 1e-3, recorded in their READMEs.
 SPECS = (
     [Spec("mountaincar", "medium", k) for k in (1, 2, 3)]
