@@ -14,13 +14,15 @@ def random_decoder():
     """``random_decoder(family, size, k)``: an untrained decoder (a random network), for API tests."""
     import torch
 
-    from latent_envs.decoder import Decoder, _network
+    from latent_envs.autoencoder import decoder_network
+    from latent_envs.decoder import Decoder
 
     def make(family: str, size: str = "medium", k: int = 2) -> Decoder:
         torch.manual_seed(0)
         fam = latent_envs.policy_family(family, size)
         quantiles = torch.tensor([-2.0, -1.0, 0.0, 1.0, 2.0], dtype=torch.float64)[:, None].repeat(1, k)
-        return Decoder(_network(k, fam.num_params), torch.zeros(fam.num_params), torch.ones(fam.num_params) * 0.5,
-                       quantiles, {"family": family, "size": size})
+        p = fam.num_params
+        return Decoder(decoder_network(k, p), torch.zeros(p), torch.ones(p) * 0.5, quantiles,
+                       {"family": family, "size": size})
 
     return make
