@@ -134,7 +134,7 @@ def _optimize(args: argparse.Namespace) -> int:
     from .optimize import float32_values, optimize
 
     result = optimize(
-        args.family_id,
+        args.env_id,
         args.decoder,
         args.algo,
         args.generations,
