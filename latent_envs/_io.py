@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import mmap
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+
+import numpy as np
 
 #: the lock file of a run folder; it holds the pid of the process that holds the lock
 LOCK_NAME = ".latent-envs.lock"
@@ -103,3 +106,14 @@ def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
         yield folder
     finally:
         os.close(fd)
+
+
+def read_rows(policies: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
+    """``policies[rows]`` as float32, for any ``(N, P)`` array. From a read-only or shared
+    ``np.memmap`` the pages just read are handed back to the page cache, so that a file of
+    policies larger than memory streams through: the process holds only what it copied."""
+    out = np.asarray(policies[rows], dtype=np.float32)
+    mapping = getattr(policies, "_mmap", None)  # np.memmap's mapping (shared by its views)
+    if mapping is not None and getattr(policies, "mode", None) in ("r", "r+") and hasattr(mmap, "MADV_DONTNEED"):
+        mapping.madvise(mmap.MADV_DONTNEED)  # clean shared pages: dropped from this process, kept in the file
+    return out

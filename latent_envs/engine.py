@@ -31,12 +31,14 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._io import read_rows
 from .catalogue import load_family, parse_task_id
 from .envs import Task, make_simulator
 from .envs.base import Simulator
 from .policies import MLPPolicyFamily, policy_family
 
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
+_BLOCK_BYTES = 32 * 2**20  # parameter bytes read from the input at a time
 _EPISODES_PER_THREAD = 64  # MuJoCo episodes per simulation thread, at least
 _FORWARD_WORK_PER_THREAD = 2**20  # policy parameters x episodes per policy-forward thread, at least
 _MAX_SEED = 2**63 - 1
@@ -266,12 +268,15 @@ def _run(
     steps = np.zeros((capacity, len(ends)), dtype=np.int64)
     episode_of = np.zeros(capacity, dtype=np.int64)
     queued = 0
+    block_rows = max(1, _BLOCK_BYTES // (4 * family.num_params))
 
     def launch(slots: np.ndarray) -> None:
         nonlocal queued
         eps = np.arange(queued, queued + len(slots))
         queued += len(slots)
-        params[slots] = torch.from_numpy(np.asarray(policies[eps // episodes], dtype=np.float32))
+        for block in range(0, len(slots), block_rows):  # a block at a time: no chunk-sized copy
+            part = slice(block, block + block_rows)
+            params[slots[part]] = torch.from_numpy(read_rows(policies, eps[part] // episodes))
         sim.start(slots, seeds[eps])
         ret[slots], steps[slots], running[slots], episode_of[slots] = 0.0, 0, True, eps
 

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from ._deprecation import deprecated
+from ._io import read_rows
 from .catalogue import load_family
 
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
@@ -94,8 +95,9 @@ class MLPPolicyFamily:
         if len(shape) != 2 or shape[1] != self.num_params:
             raise ValueError(f"{name} must have shape (N, {self.num_params}) for {self!r}, got {shape}")
         array = params.detach().cpu().numpy() if isinstance(params, torch.Tensor) else params
-        for start in range(0, shape[0], 4096):
-            block = np.asarray(array[start : start + 4096])
+        rows = max(1, _CHECK_BYTES // (4 * self.num_params))  # a block of a few MiB at a time
+        for start in range(0, shape[0], rows):
+            block = read_rows(array, slice(start, start + rows))
             if not np.isfinite(block).all():
                 bad = start + int(np.flatnonzero(~np.isfinite(block).all(axis=1))[0])
                 raise ValueError(f"{name} contain NaN or inf (first in row {bad})")
@@ -245,6 +247,9 @@ def policy_family(family: str | None = None, size: str = "medium", *, env_family
     if family is None:
         raise TypeError("policy_family() needs a family, e.g. policy_family('mountaincar', 'medium')")
     return _policy_family(family, size)
+
+
+_CHECK_BYTES = 16 * 2**20
 
 
 @functools.cache

@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -138,3 +140,31 @@ def test_per_policy_seeds_start_episode_j_of_policy_i_at_seed_i_plus_j(medium_po
     for bad in ([1, 2], [1, -2, 3], [1.5, 2, 3]):
         with pytest.raises(ValueError, match="one per policy"):
             latent_envs.evaluate("MountainCarStandard-v0", policies, seed=bad)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the peak memory from Linux's /proc")
+def test_policies_from_a_memmap_stream_through_a_bounded_memory(tmp_path):
+    """Peak memory of evaluating 600 Large Hopper policies (302 MB) from a memmap, in chunks of 64
+    (32 MB of weights): the weights of a chunk and a block being read, not the file."""
+    import subprocess
+    import sys
+
+    fam = latent_envs.policy_family("hopper", "large")
+    path = tmp_path / "large.npy"
+    out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(600, fam.num_params))
+    for start in range(0, 600, 100):
+        out[start : start + 100] = fam.init(0, range(start, start + 100))
+    out.flush()
+    del out
+    # VmHWM: this process's peak resident memory (ru_maxrss would count the parent's from before exec)
+    script = f"""
+import re, numpy as np, latent_envs
+peak = lambda: int(re.search(r"VmHWM:\\s+(\\d+)", open("/proc/self/status").read()).group(1)) / 1024
+policies = np.load({str(path)!r}, mmap_mode="r")
+before = peak()
+latent_envs.evaluate("HopperForward-v0", policies, chunk_size=64)
+print(peak() - before)
+"""
+    grown = float(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                                 env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout.split()[-1])
+    assert grown < 150, f"peak memory grew by {grown:.0f} MiB while evaluating a 302 MB memmap"
