@@ -29,8 +29,10 @@ def _check_counts(args: argparse.Namespace, **lows: int) -> None:
 
 def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
+    from .device import resolve_device
 
     _check_counts(args, n=1, episodes=1, seed=0)
+    device = resolve_device(args.device)
     family = policy_family(args.family, args.size)
     tasks = list_tasks(args.family) if args.task is None else args.task
     print(f"{args.n} random {args.size} policies ({family.num_params} parameters, U[-1, 1)) "
@@ -38,7 +40,7 @@ def _random(args: argparse.Namespace) -> int:
     policies = family.init(args.seed, range(args.n))
     start = time.perf_counter()
     result = evaluate(tasks, policies, policy=family, episodes=args.episodes, seed=args.seed,
-                      progress=not args.quiet)
+                      progress=not args.quiet, device=device)
     elapsed = time.perf_counter() - start
     print(result.summary())
     # an episode runs until every task has ended: its simulated length is the longest of them
@@ -206,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     random.add_argument("--episodes", type=int, default=1, help="episodes per policy")
     random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes")
     random.add_argument("--task", nargs="+", help="task ids (default: every task of the family)")
+    random.add_argument("--device", default="cpu",
+                        help="where the policy forward runs: cpu (default), cuda, cuda:N or auto (CUDA if present)")
     random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.set_defaults(run=_random)
 

@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from ._io import read_rows
 from .catalogue import load_family, parse_task_id
+from .device import Device, resolve_device
 from .envs import Task, make_simulator
 from .envs.base import Simulator
 from .policies import MLPPolicyFamily, policy_family
@@ -123,6 +124,7 @@ def evaluate(
     threads: int | None = None,
     chunk_size: int | None = None,
     progress: bool | None = None,
+    device: Device = "cpu",
 ) -> Evaluation:
     """Evaluate ``policies`` on ``tasks`` for full episodes.
 
@@ -140,6 +142,8 @@ def evaluate(
             this process may use, at most ``torch.get_num_threads()``); small chunks use fewer.
         chunk_size: episodes simulated at once (default: fit in memory and cache).
         progress: show a progress bar (default: when writing to a terminal).
+        device: where the policy forward runs (``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"``,
+            see :mod:`latent_envs.device`); the physics stays on the CPU.
 
     Returns:
         An :class:`Evaluation` with ``(N, episodes)`` returns and lengths per task.
@@ -147,6 +151,7 @@ def evaluate(
     compiled = _resolve_tasks(tasks)
     family = compiled[0].spec.family
     spec = load_family(family)
+    device = resolve_device(device)
     if not hasattr(policies, "shape") or len(policies.shape) != 2:
         shape = getattr(policies, "shape", None)
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {shape}")
@@ -178,7 +183,7 @@ def evaluate(
         sim = make_simulator(family, capacity, sim_threads)
         with _torch_threads(sim.torch_threads or torch_threads):
             _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, spec.max_episode_steps, returns, lengths,
-                 bar.update)
+                 bar.update, device)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
@@ -250,6 +255,7 @@ def _run(
     out_returns: dict[str, np.ndarray],
     out_lengths: dict[str, np.ndarray],
     on_done: Callable[[int], object],
+    device: torch.device,
 ) -> None:
     """Run every episode through the simulator's slots, scoring all ``tasks`` at once.
 
@@ -262,7 +268,7 @@ def _run(
     ends = list(dict.fromkeys(t.spec.terminates_when for t in tasks))
     group = np.array([ends.index(t.spec.terminates_when) for t in tasks])
     total, capacity = policies.shape[0] * episodes, sim.capacity
-    params = torch.zeros(capacity, family.num_params)
+    params = torch.zeros(capacity, family.num_params, device=device)
     ret = np.zeros((capacity, len(tasks)))
     running = np.zeros((capacity, len(ends)), dtype=bool)  # which groups are still running
     steps = np.zeros((capacity, len(ends)), dtype=np.int64)
@@ -276,7 +282,8 @@ def _run(
         queued += len(slots)
         for block in range(0, len(slots), block_rows):  # a block at a time: no chunk-sized copy
             part = slice(block, block + block_rows)
-            params[slots[part]] = torch.from_numpy(read_rows(policies, eps[part] // episodes))
+            rows = torch.from_numpy(read_rows(policies, eps[part] // episodes))
+            params[torch.from_numpy(slots[part]).to(device)] = rows.to(device)
         sim.start(slots, seeds[eps])
         ret[slots], steps[slots], running[slots], episode_of[slots] = 0.0, 0, True, eps
 
@@ -284,18 +291,20 @@ def _run(
     launch(active)
     layers = family.layers(params)  # forward rows: every slot, until the tail compacts them
     pos = active  # row of each active (sorted) slot in `layers`
-    obs = np.zeros((capacity, family.observation_dim), dtype=np.float32)
+    # observations go to the device once per step, from pinned memory when it is a GPU
+    obs = torch.zeros((capacity, family.observation_dim), pin_memory=device.type == "cuda").numpy()
     with torch.inference_mode():
         while active.size:
             if queued == total and active.size <= len(obs) // 2:
                 pos = np.arange(active.size)
-                layers = family.layers(params[torch.from_numpy(active)])
+                layers = family.layers(params[torch.from_numpy(active).to(device)])
                 obs = obs[: active.size]
             # A full batch is indexed by a slice: views instead of gathers and scatters.
             sel: np.ndarray | slice = slice(None) if active.size == capacity else active
             row: np.ndarray | slice = slice(None) if pos is active and active.size == capacity else pos
             obs[row] = sim.observe(sel)
-            actions = family.forward(layers, torch.from_numpy(obs).unsqueeze(1))[:, 0].numpy()
+            x = torch.from_numpy(obs).to(device, non_blocking=True).unsqueeze(1)
+            actions = family.forward(layers, x)[:, 0].cpu().numpy()
             finite = np.isfinite(obs[row]).all(axis=1) & np.isfinite(actions[row]).all(axis=1)
             if not finite.all():
                 bad = np.unique(episode_of[active[~finite]] // episodes)

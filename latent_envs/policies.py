@@ -115,7 +115,7 @@ class MLPPolicyFamily:
 
     def standardize(self, obs: torch.Tensor) -> torch.Tensor:
         """The network's input: ``(s - mu) / sigma`` in float32."""
-        return (obs.to(torch.float32) - self.obs_mean) / self.obs_std
+        return (obs.to(torch.float32) - self.obs_mean.to(obs.device)) / self.obs_std.to(obs.device)
 
     def forward(self, layers: Layers, obs: torch.Tensor) -> torch.Tensor:
         """Actions of the policies given as :meth:`layers`, without autograd (the engine's

@@ -168,3 +168,23 @@ print(peak() - before)
     grown = float(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
                                  env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout.split()[-1])
     assert grown < 150, f"peak memory grew by {grown:.0f} MiB while evaluating a 302 MB memmap"
+
+
+def test_device_auto_falls_back_to_the_cpu_and_cuda_without_a_gpu_is_a_clear_error(medium_policies, capsys):
+    from latent_envs.cli import main
+    from latent_envs.device import resolve_device
+
+    p = medium_policies["mountaincar"][:4]
+    on_cpu = latent_envs.evaluate("MountainCarStandard-v0", p)
+    for device in ("cpu", torch.device("cpu"), "auto" if not torch.cuda.is_available() else "cpu"):
+        again = latent_envs.evaluate("MountainCarStandard-v0", p, device=device)
+        np.testing.assert_array_equal(again.returns["MountainCarStandard-v0"], on_cpu.returns["MountainCarStandard-v0"])
+    for bad in ("tpu", "gpu", ""):
+        with pytest.raises(ValueError, match="device must be 'cpu', 'cuda', 'cuda:N' or 'auto'"):
+            resolve_device(bad)
+    if not torch.cuda.is_available():
+        assert resolve_device("auto") == torch.device("cpu")
+        with pytest.raises(ValueError, match="device 'cuda': torch sees no CUDA GPU"):
+            latent_envs.evaluate("MountainCarStandard-v0", p, device="cuda")
+        assert main(["random", "--n", "2", "--device", "cuda", "--quiet"]) == 2
+        assert "torch sees no CUDA GPU" in capsys.readouterr().err
