@@ -156,7 +156,6 @@ def evaluate(
         shape = getattr(policies, "shape", None)
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {shape}")
     policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
-    policy_fam.check(policies)
     n_policies = int(policies.shape[0])
     if n_policies == 0:
         raise ValueError("no policies to evaluate (N = 0)")
@@ -165,6 +164,7 @@ def evaluate(
         if value is not None:
             _check_count(name, value)
     starts = episode_seeds(seed, n_policies, episodes)
+    policy_fam.check(policies)  # a pass over every row: after the cheap checks
     total = n_policies * episodes
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
