@@ -31,9 +31,9 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from ._io import atomic_write
-from .catalogue import load_family
 from .dataset import PolicyDataset
-from .policies import MLPPolicyFamily
+from .gym_family import GymFamily
+from .policies import MLPPolicyFamily, family_spec
 from .probes import action_signatures, probe_states
 
 
@@ -143,16 +143,16 @@ class TrainResult:
 
 
 def _dataset_key(dataset: PolicyDataset) -> list:
-    return [dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k, len(dataset)]
+    return [dataset.family_name, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k, len(dataset)]
 
 
 #: the format tag of a training checkpoint: tensors in safetensors, the rest as JSON in its metadata
 CHECKPOINT_FORMAT = "latent-envs-checkpoint/1"
 
 
-def resolve_config(config: TrainConfig, family: str) -> TrainConfig:
-    """``config`` with its learning rate resolved (the family's catalogue rate if ``lr`` is None)."""
-    return config if config.lr is not None else replace(config, lr=load_family(family).autoencoder_lr)
+def resolve_config(config: TrainConfig, family: str | GymFamily) -> TrainConfig:
+    """``config`` with its learning rate resolved (the family's rate if ``lr`` is None)."""
+    return config if config.lr is not None else replace(config, lr=family_spec(family).autoencoder_lr)
 
 
 def read_checkpoint(
@@ -254,8 +254,12 @@ def train_autoencoder(
     checkpoint: str | os.PathLike | None = None,
     progress: bool | None = None,
     stop_after: int | None = None,
+    states: np.ndarray | None = None,
 ) -> TrainResult:
     """Train on ``dataset``; resume from ``checkpoint`` if it exists, and update it every epoch.
+
+    ``states`` are the probe states of the behaviour loss (default: the catalogue family's; a
+    :class:`~latent_envs.gym_family.GymFamily` dataset needs those it was generated on).
 
     ``stop_after`` ends the run after that many epochs in this call (to test resumption).
     The result's ``config`` holds the learning rate used (the family's if ``config.lr`` is None).
@@ -271,7 +275,11 @@ def train_autoencoder(
     hold_rows, train_rows = perm[:n_hold], perm[n_hold:]
     if len(train_rows) < 1 or n_hold < 1:
         raise ValueError(f"dataset of {n} policies is too small for a {config.holdout:.0%} hold-out")
-    states = torch.from_numpy(np.array(probe_states(dataset.family)))
+    if states is None:
+        if isinstance(dataset.family, GymFamily):
+            raise ValueError(f"training on {dataset.family_name} policies needs their probe states (see profile_env)")
+        states = probe_states(dataset.family)
+    states = torch.from_numpy(np.array(states, dtype=np.float32))
     targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy())).reshape(n, len(states), -1)
     train = params[train_rows]
     model = BehaviourAutoencoder(family.num_params, config.latent_dim, train.mean(0), train.std(0).clamp_min(1e-6))

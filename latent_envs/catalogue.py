@@ -90,6 +90,11 @@ class FamilySpec:
     def observation_dim(self) -> int:
         return len(self.observation_low)
 
+    @property
+    def task_ids(self) -> tuple[str, ...]:
+        """Its tasks' ids (without namespace), in catalogue order."""
+        return tuple(self.tasks)
+
     def __reduce__(self) -> tuple[Any, tuple[str]]:
         """Pickle (and copy) by reference: the catalogue entry of the same name."""
         return load_family, (_catalogue_id(self, load_family, self.name),)

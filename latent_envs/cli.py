@@ -53,13 +53,17 @@ def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
     from .pretrain import finished_run, pretrain
 
-    if args.family is None:
-        raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)})")
+    if args.env in FAMILY_NAMES:
+        print(f"latent-envs: --env {args.env} is deprecated for a catalogue family: use --family {args.env}",
+              file=sys.stderr)
+        args.family, args.env = args.env, None
+    if (args.family is None) == (args.env is None):
+        raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)}) or --env (a Gymnasium id), not both")
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
     decoder = pretrain(args.family, args.size, args.n, args.latent_dim, args.seed, args.out,
-                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
+                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet, env=args.env)
     losses = decoder.card["losses"]
     if done is not None:
         print(f"{args.out} holds a finished run ({done} epochs) of {decoder!r}: left untouched "
@@ -177,13 +181,18 @@ class _Renamed(argparse.Action):
         setattr(namespace, self.dest, values)
 
 
-def _family_options(parser: argparse.ArgumentParser, required: bool) -> None:
-    """``--family`` and ``--size``, and their deprecated spellings ``--env`` and ``--policy``
-    (a required ``--family`` is checked by the command, since ``--env`` may stand for it)."""
-    parser.add_argument("--family", choices=FAMILY_NAMES, default=None if required else "mountaincar",
-                        help="environment family" + (" (required)" if required else " (default mountaincar)"))
+def _family_options(parser: argparse.ArgumentParser, any_env: bool) -> None:
+    """``--family`` and ``--size``, and their deprecated spelling ``--policy``; with ``any_env``,
+    ``--env``, a Gymnasium id (the command checks that one of ``--family`` and ``--env`` is
+    given), else ``--env`` is the deprecated spelling of ``--family``."""
+    parser.add_argument("--family", choices=FAMILY_NAMES, default=None if any_env else "mountaincar",
+                        help="catalogue family" + (" (or --env)" if any_env else " (default mountaincar)"))
+    if any_env:
+        parser.add_argument("--env", help="any Gymnasium id with a Box action space instead of a family, "
+                            "e.g. Pendulum-v1 (its own reward is the task)")
+    else:
+        parser.add_argument("--env", dest="family", choices=FAMILY_NAMES, action=_Renamed, help=argparse.SUPPRESS)
     parser.add_argument("--size", default="medium", help="policy size: small, medium or large")
-    parser.add_argument("--env", dest="family", choices=FAMILY_NAMES, action=_Renamed, help=argparse.SUPPRESS)
     parser.add_argument("--policy", dest="size", action=_Renamed, help=argparse.SUPPRESS)
 
 
@@ -203,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Draw N random policies (every parameter U[-1, 1), seeded) and evaluate "
         "them for full episodes on every task of an environment family with the batched engine.",
     )
-    _family_options(random, required=False)
+    _family_options(random, any_env=False)
     random.add_argument("--n", type=int, default=10_000, help="number of policies (default 10000)")
     random.add_argument("--episodes", type=int, default=1, help="episodes per policy")
     random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes")
@@ -218,9 +227,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="generate a novelty-filtered policy dataset and train a behavioural autoencoder",
         description="Generate N random policies, keep the most novel (kNN distance of their actions "
         "on the family's probe states), and train the behavioural autoencoder; writes the dataset "
-        "recipe, per-epoch checkpoints and the decoder into --out, and resumes a partial run there.",
+        "recipe, per-epoch checkpoints and the decoder into --out, and resumes a partial run there. "
+        "With --env, any Gymnasium env is profiled first (standardisation, probe states).",
     )
-    _family_options(pre, required=True)
+    _family_options(pre, any_env=True)
     pre.add_argument("--n", type=int, default=10_000, help="policies generated before filtering")
     pre.add_argument("--latent-dim", type=int, default=2, help="latent dimension k")
     pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training")
@@ -232,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
-        "1e-3 for hopper and halfcheetah)",
+        "1e-3 for hopper, halfcheetah and any --env)",
     )
     pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
                      "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")
@@ -272,7 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
         "code + decoded policy weights) and a summary. Without arguments: Latent PGPE on "
         f"{QUICK_TRIAL} with the bundled Mountain Car Medium 2D decoder.",
     )
-    opt.add_argument("env_id", nargs="?", default=QUICK_TRIAL, help=f"latent task id (default {QUICK_TRIAL})")
+    opt.add_argument("env_id", nargs="?", default=QUICK_TRIAL,
+                     help=f"latent task id (default {QUICK_TRIAL}), or the Gymnasium id of a --decoder made by "
+                     "pretrain --env")
     opt.add_argument("--decoder", help="bundled decoder name or path (default: the task's bundled decoder)")
     opt.add_argument("--algo", choices=ALGOS, default="pgpe", help="search algorithm (default pgpe)")
     opt.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")

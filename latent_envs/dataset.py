@@ -11,12 +11,13 @@ import json
 import os
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from ._io import atomic_write
+from .gym_family import GymFamily
 from .novelty import novelty
 from .policies import MLPPolicyFamily, policy_family
 from .probes import action_signatures, probe_states
@@ -28,12 +29,13 @@ _FORMAT = "latent-envs-dataset/1"
 class PolicyDataset:
     """The recipe of a novelty-filtered policy dataset.
 
-    ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all ``n``
-    generated policies (mean distance to their ``k`` nearest neighbours' actions on the
+    ``family`` is a catalogue name or a :class:`~latent_envs.gym_family.GymFamily` (stored as
+    its JSON); ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all
+    ``n`` generated policies (mean distance to their ``k`` nearest neighbours' actions on the
     family's probe states); ``timings`` the seconds each stage took.
     """
 
-    family: str
+    family: str | GymFamily
     size: str
     seed: int
     n: int
@@ -47,6 +49,11 @@ class PolicyDataset:
     def policy_family(self) -> MLPPolicyFamily:
         return policy_family(self.family, self.size)
 
+    @property
+    def family_name(self) -> str:
+        """The family's name: a catalogue family, or the Gymnasium id of a GymFamily."""
+        return self.family.name if isinstance(self.family, GymFamily) else self.family
+
     def __len__(self) -> int:
         return len(self.indices)
 
@@ -57,7 +64,8 @@ class PolicyDataset:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the recipe to ``path`` (``.npz``) atomically."""
         path = Path(path)
-        meta = {k: v for k, v in asdict(self).items() if k not in ("indices", "novelty")}
+        meta = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("indices", "novelty", "family")}
+        meta["family"] = self.family.to_json() if isinstance(self.family, GymFamily) else self.family
         arrays = {"meta": np.array(json.dumps({"format": _FORMAT, **meta})), "indices": self.indices,
                   "novelty": self.novelty}
 
@@ -80,8 +88,10 @@ class PolicyDataset:
         if meta.pop("format", None) != _FORMAT:
             raise ValueError(f"{path}: not a {_FORMAT} file")
         try:
+            if isinstance(meta.get("family"), dict):
+                meta["family"] = GymFamily.from_json(meta["family"])
             dataset = cls(indices=indices, novelty=scores, **meta)
-        except TypeError as error:
+        except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: malformed dataset recipe ({error})") from None
         if len(scores) != dataset.n or (len(indices) and (indices.min() < 0 or indices.max() >= dataset.n)):
             raise ValueError(f"{path}: indices or scores do not match n = {dataset.n}")
@@ -99,23 +109,29 @@ def check_recipe(n: int, keep: float, k: int) -> None:
 
 
 def generate_dataset(
-    family: str,
+    family: str | GymFamily,
     size: str = "medium",
     n: int = 10_000,
     seed: int = 0,
     keep: float = 0.9,
     k: int = 15,
     progress: bool | None = None,
+    states: np.ndarray | None = None,
 ) -> PolicyDataset:
     """Draw ``n`` random policies and keep the most novel fraction ``keep``.
 
     ``keep=0.9`` reads the paper's "10% novelty-based cut-down" as dropping the 10% least
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
-    between the policies' actions on the family's probe states (exact kNN).
+    between the policies' actions on the probe ``states`` (default: the catalogue family's,
+    :func:`~latent_envs.probes.probe_states`; a GymFamily's come from
+    :func:`~latent_envs.gym_family.profile_env`), by exact kNN.
     """
     check_recipe(n, keep, k)
     fam = policy_family(family, size)
-    states = probe_states(family)
+    if states is None:
+        if isinstance(family, GymFamily):
+            raise ValueError(f"a dataset of {family.env_id} needs its probe states (see profile_env)")
+        states = probe_states(family)
     timings = {}
     start = time.perf_counter()
     signatures = np.empty((n, len(states) * fam.action_dim), dtype=np.float32)

@@ -24,6 +24,7 @@ from torch import nn
 
 from ._io import atomic_write
 from .autoencoder import decoder_network
+from .gym_family import GymFamily
 from .policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
@@ -41,7 +42,8 @@ class Decoder:
         network: the decoder ``k -> 10 (ELU) -> 25 -> P`` (standardised parameters).
         mean, std: the parameter standardisation it undoes.
         codes_quantiles: ``(5, k)`` min, Q1, median, Q3, max of the training codes.
-        card: metadata (see :data:`CARD`); needs ``family`` and ``size``.
+        card: metadata (see :data:`CARD`); needs ``family`` and ``size``, and for an env outside
+            the catalogue ``env``, its :class:`~latent_envs.gym_family.GymFamily` as JSON.
 
     A decoder is a frozen artefact: :meth:`decode` uses a float64 copy of ``network`` taken here.
     """
@@ -53,7 +55,7 @@ class Decoder:
         self.mean, self.std = mean.float(), std.float()
         self.codes_quantiles = codes_quantiles.double()
         self.card = dict(card)
-        self.family: MLPPolicyFamily = policy_family(card["family"], card["size"])
+        self.family: MLPPolicyFamily = policy_family(card_family(card), card["size"])
         self.latent_dim = int(network[0].in_features)
         if network[-1].out_features != self.family.num_params:
             raise ValueError(
@@ -178,7 +180,10 @@ class Decoder:
         except (SafetensorError, OSError, ValueError) as error:
             raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
         k, p = card["latent_dim"], card["num_params"]
-        family = policy_family(card["family"], card["size"])
+        try:
+            family = policy_family(card_family(card), card["size"])
+        except ValueError as error:
+            raise ValueError(f"{card_file}: {error}") from None
         if family.num_params != p:
             raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
         network = decoder_network(k, p)
@@ -198,6 +203,11 @@ class Decoder:
             raise ValueError(f"{weights}: codes_quantiles must ascend (min, Q1, median, Q3, max)")
         card.pop("format")
         return cls(network, tensors["mean"].float(), tensors["std"].float(), tensors["codes_quantiles"], card)
+
+
+def card_family(card: Mapping[str, Any]) -> str | GymFamily:
+    """The family a decoder card names: a catalogue name, or the GymFamily of its ``env`` entry."""
+    return GymFamily.from_json(card["env"]) if "env" in card else card["family"]
 
 
 def _jsonable(value: Any) -> Any:

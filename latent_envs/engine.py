@@ -27,16 +27,19 @@ import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from ._io import read_rows
-from .catalogue import load_family, parse_task_id
+from .catalogue import NAMESPACE, load_family, parse_task_id
 from .device import Device, resolve_device
 from .envs import Task, make_simulator
 from .envs.base import Simulator
+from .gym_family import GymFamily
 from .policies import MLPPolicyFamily, policy_family
+from .vector_rollout import rollout
 
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 _BLOCK_BYTES = 32 * 2**20  # parameter bytes read from the input at a time
@@ -92,6 +95,10 @@ def _resolve_tasks(tasks: str | Sequence[str]) -> list[Task]:
     ids = [tasks] if isinstance(tasks, str) else list(tasks)
     if not ids:
         raise ValueError("no tasks given")
+    for t in ids:
+        if isinstance(t, str) and t in gym.registry and not t.startswith(f"{NAMESPACE}/"):
+            raise ValueError(f"{t!r} is a Gymnasium env outside the catalogue: pass its policy family as policy= "
+                             "(a decoder's .family, or policy_family(profile_env(id)[0], size))")
     compiled = [Task.from_id(t) for t in ids]
     families = {t.spec.family for t in compiled}
     if len(families) > 1:
@@ -125,16 +132,20 @@ def evaluate(
     chunk_size: int | None = None,
     progress: bool | None = None,
     device: Device = "cpu",
+    vectorization: str = "sync",
 ) -> Evaluation:
     """Evaluate ``policies`` on ``tasks`` for full episodes.
 
     Args:
         tasks: a task id or ids of one family (``"MountainCarStandard-v0"``, with or without
-            the ``latent_envs/`` namespace).
+            the ``latent_envs/`` namespace); or the Gymnasium id of a ``policy`` family made
+            from any env (:class:`~latent_envs.gym_family.GymFamily`), its one task.
         policies: ``(N, P)`` flat parameter vectors (numpy, torch or a ``np.memmap``; read
             chunk by chunk).
         policy: the policy size (``"small"``, ``"medium"``, ``"large"``) or family; by default
-            the size whose parameter count is ``P``.
+            the size whose parameter count is ``P``. A GymFamily's policies (e.g. a decoder's
+            ``family``) run through Gymnasium's vector envs (:mod:`latent_envs.vector_rollout`),
+            ``chunk_size`` sub-envs at once.
         episodes: episodes per policy.
         seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``;
             or ``(N,)`` seeds, one per policy: its episode ``j`` starts at ``seed[i] + j``.
@@ -144,10 +155,14 @@ def evaluate(
         progress: show a progress bar (default: when writing to a terminal).
         device: where the policy forward runs (``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"``,
             see :mod:`latent_envs.device`); the physics stays on the CPU.
+        vectorization: for a GymFamily, ``"sync"`` or ``"async"`` sub-envs (Gymnasium's).
 
     Returns:
         An :class:`Evaluation` with ``(N, episodes)`` returns and lengths per task.
     """
+    if isinstance(policy, MLPPolicyFamily) and isinstance(policy.spec, GymFamily):
+        return _evaluate_gym(tasks, policies, policy, episodes, seed, chunk_size, progress, resolve_device(device),
+                             vectorization)
     compiled = _resolve_tasks(tasks)
     family = compiled[0].spec.family
     spec = load_family(family)
@@ -189,6 +204,34 @@ def evaluate(
         tasks=tuple(t.spec.id for t in compiled),
         returns=_ByTask({t: r.reshape(shape) for t, r in returns.items()}),
         lengths=_ByTask({t: n.reshape(shape) for t, n in lengths.items()}),
+        seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
+        episodes=episodes,
+    )
+
+
+def _evaluate_gym(tasks: str | Sequence[str], policies: np.ndarray | torch.Tensor, policy: MLPPolicyFamily,
+                  episodes: int, seed: int | Sequence[int] | np.ndarray, num_envs: int | None, progress: bool | None,
+                  device: torch.device, vectorization: str) -> Evaluation:
+    """:func:`evaluate` of a GymFamily's policies on its env, through its vector envs."""
+    env_id = policy.spec.env_id
+    ids = [tasks] if isinstance(tasks, str) else list(tasks)
+    if ids != [env_id]:
+        raise ValueError(f"{policy!r} has one task, its env {env_id!r}; got tasks {ids}")
+    if not hasattr(policies, "shape") or len(policies.shape) != 2 or policies.shape[0] == 0:
+        raise ValueError(f"policies must be an (N, P) array with N >= 1, got shape {getattr(policies, 'shape', None)}")
+    _check_count("episodes", episodes)
+    if num_envs is not None:
+        _check_count("chunk_size", num_envs)
+    n = int(policies.shape[0])
+    starts = episode_seeds(seed, n, episodes)
+    policy.check(policies)
+    source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
+    returns, lengths = rollout(policy.spec, policy, source, starts.ravel(), np.arange(n * episodes) // episodes,
+                               num_envs=num_envs, vectorization=vectorization, device=device, progress=progress)
+    return Evaluation(
+        tasks=(env_id,),
+        returns={env_id: returns.reshape(n, episodes)},
+        lengths={env_id: lengths.reshape(n, episodes)},
         seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
         episodes=episodes,
     )

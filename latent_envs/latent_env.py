@@ -86,6 +86,7 @@ from .catalogue import find_task, load_family
 from .decoder import Decoder, list_pretrained, load_decoder
 from .engine import evaluate
 from .envs import Task
+from .gym_family import GymFamily, adapt
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -102,6 +103,17 @@ def _single_threaded_torch() -> None:
 os.register_at_fork(after_in_child=_single_threaded_torch)
 
 
+def _decoder(decoder: DecoderLike) -> tuple[Decoder, str | None]:
+    """The decoder ``decoder`` names, and its bundled name if it is one (it then pickles by name)."""
+    named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
+    return load_decoder(decoder), (decoder if named else None)
+
+
+def _gym_family(decoder: Decoder) -> GymFamily | None:
+    spec = decoder.family.spec
+    return spec if isinstance(spec, GymFamily) else None
+
+
 def _next_seed(pending: int | None, rng: np.random.Generator, episodes: int, peek: bool = False) -> int:
     """The first episode seed of the next step: the pending reset seed, else a draw from ``rng``
     (with ``peek``, from a copy, so that the step draws the same)."""
@@ -113,14 +125,12 @@ def _next_seed(pending: int | None, rng: np.random.Generator, episodes: int, pee
 class _LatentProblem:
     """What the single and the vector form share: the decoder, the action map, the tasks."""
 
-    def __init__(self, task: Task | None, decoder: DecoderLike, episodes: int, normalize_action: bool,
+    def __init__(self, task: Task | None, decoder: Decoder, bundled: str | None, episodes: int, normalize_action: bool,
                  observation_space: spaces.Space, action_space: spaces.Space, env_name: str):
         if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-        self.decoder = load_decoder(decoder)
-        # A bundled decoder (a name load_decoder does not read as a path) pickles by name, any other by value.
-        named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
-        self.bundled: str | None = decoder if named else None
+        self.decoder = decoder
+        self.bundled = bundled  # a bundled decoder pickles by name, any other by value
         family = self.decoder.family
         obs_shape, act_shape = getattr(observation_space, "shape", None), getattr(action_space, "shape", None)
         if obs_shape != (family.observation_dim,) or act_shape != (family.action_dim,):
@@ -133,6 +143,8 @@ class _LatentProblem:
         self.tasks = [] if task is None else [
             Task.from_id(t.id) for t in load_family(task.spec.family).tasks.values()
             if t.terminates_when == task.spec.terminates_when]
+        #: the id the reward is reported under: the task's, else the env's
+        self.own_id = task.spec.id if task is not None else env_name
         self.low, self.high = (b.astype(np.float32) for b in self.decoder.latent_box())
         k = self.decoder.latent_dim
         self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
@@ -185,15 +197,20 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
+        loaded, bundled = _decoder(decoder)
         if isinstance(env, str):
             env = gym.make(env, render_mode="rgb_array") if render_mode else gym.make(env)
         elif render_mode and env.render_mode != "rgb_array":
             raise ValueError(f"to render, the task env must be made with render_mode='rgb_array', not "
                              f"{env.render_mode!r}")
+        family = _gym_family(loaded)
+        if family is not None:  # the policies see the env through the family's adapter
+            env = adapt(env)
+            family.check_env(env)
         self.env = env
         task = getattr(self.env.unwrapped, "task", None)
-        self._problem = _LatentProblem(task if isinstance(task, Task) else None, decoder, episodes, normalize_action,
-                                       self.env.observation_space, self.env.action_space,
+        self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
+                                       normalize_action, self.env.observation_space, self.env.action_space,
                                        self.env.spec.id if self.env.spec else repr(self.env))
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
@@ -232,7 +249,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
             "episode_seed": seed,
             "episode_returns": own,
             "episode_lengths": lengths,
-            "task_returns": {t: float(r.mean()) for t, r in returns.items()},
+            "task_returns": (
+                {t: float(r.mean()) for t, r in returns.items()} or {self._problem.own_id: float(own.mean())}),
         }
         return _OBS.copy(), float(own.mean()), True, False, info
 
@@ -312,24 +330,33 @@ class LatentVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(env, str):
             raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
-        spec = find_task(env)
-        task = Task.from_id(spec.id)
-        single = gym.make(spec.env_id)  # for its spaces
-        self._problem = _LatentProblem(
-            task, decoder, episodes, normalize_action, single.observation_space, single.action_space, spec.env_id
-        )
+        loaded, bundled = _decoder(decoder)
+        family = _gym_family(loaded)
+        if family is None:
+            env_id = find_task(env).env_id
+            task: Task | None = Task.from_id(env_id)
+            single = gym.make(env_id)  # for its spaces
+        else:
+            env_id, task = env, None
+            if env != family.env_id:
+                raise ValueError(f"the env is {env}; the decoder's policies are for {family.env_id}")
+            single = family.make_env()
+        self._problem = _LatentProblem(task, loaded, bundled, episodes, normalize_action, single.observation_space,
+                                       single.action_space, env_id)
+        #: the ids one batched rollout scores
+        self._task_ids = [t.spec.id for t in self._problem.tasks] or [env_id]
         self.metadata = {**self.metadata, "render_fps": single.metadata.get("render_fps", 30)}
         single.close()
         self.render_mode = render_mode
         # Rendering replays each sub-env's episodes in a rendering single env (rgb_array: at render()).
         self._unplayed: list[tuple[np.ndarray, int]] = []
         self._views = [
-            LatentActionEnv(spec.env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode)
+            LatentActionEnv(env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode)
             for _ in range(num_envs)
         ] if render_mode else []
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
-        self.task_id = spec.env_id  #: the task env's id, e.g. "latent_envs/HopperJump-v0"
+        self.task_id = env_id  #: the task env's id, e.g. "latent_envs/HopperJump-v0" (or "Pendulum-v1")
         self.num_envs = int(num_envs)
         self.single_action_space = self._problem.action_space
         self.single_observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
@@ -374,15 +401,15 @@ class LatentVectorEnv(VectorEnv):
         )
         self._pending = [None] * self.num_envs
         result = evaluate(
-            [t.spec.id for t in problem.tasks],
+            self._task_ids,
             self.decoder.decode(codes),
             policy=self.decoder.family,
             episodes=self.episodes,
             seed=seeds,
             progress=False,
         )
-        own = result.returns[problem.task.spec.id]
-        lengths = result.lengths[problem.task.spec.id]
+        own = result.returns[problem.own_id]
+        lengths = result.lengths[problem.own_id]
         obs = np.zeros((self.num_envs, 1), dtype=np.float32)
         infos: dict[str, Any] = {}
         for i in range(self.num_envs):

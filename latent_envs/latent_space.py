@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from ._io import atomic_write
-from .catalogue import load_family
 from .dataset import PolicyDataset
 from .decoder import DEFAULT_BOX, Decoder
 from .engine import evaluate
+from .policies import family_spec
 
 GRID_POINTS = {1: 100, 2: 50, 3: 17}
 RANDOM_CODES = 10_000
@@ -90,7 +90,7 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
     ``cache``: an ``.npz`` file that holds them — read when it exists (and checked to fit the
     dataset), else computed and written there atomically.
     """
-    tasks = list(load_family(dataset.family).tasks)
+    tasks = list(family_spec(dataset.family).task_ids)
     path = Path(cache) if cache is not None else None
     if path is not None and path.exists():
         try:
@@ -118,10 +118,10 @@ def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT
     """Score the decoded grid and the dataset's policies on every task of the family (one
     episode each; episode seeds as :func:`latent_envs.evaluate`). ``dataset_scores``, the
     :func:`dataset_returns` of the same dataset and seed, skips the dataset's rollouts."""
-    if (dataset.family, dataset.size) != (decoder.card["family"], decoder.card["size"]):
-        raise ValueError(f"dataset of {dataset.family}-{dataset.size} policies, decoder of "
+    if dataset.policy_family is not decoder.family:  # one cached object per family and size
+        raise ValueError(f"dataset of {dataset.family_name}-{dataset.size} policies, decoder of "
                          f"{decoder.card['family']}-{decoder.card['size']}")
-    tasks = list(load_family(dataset.family).tasks)
+    tasks = list(family_spec(dataset.family).task_ids)
     codes = latent_grid(decoder, box, seed)
     latent = evaluate(tasks, decoder.decode(codes), policy=decoder.family, seed=seed, progress=progress)
     if dataset_scores is None:

@@ -1,7 +1,8 @@
 """Latent behaviour optimization end to end: search a latent task, evaluate, save (``latent-envs optimize``).
 
-``optimize(ID)`` searches the latent codes of a latent task (``latent_envs/Latent<Task>-v0``) with
-one of four algorithms and writes, into ``out``:
+``optimize(ID)`` searches the latent codes of a latent task (``latent_envs/Latent<Task>-v0``, or
+any Gymnasium id with a decoder of its own, through ``latent_envs/Latent-v0``) with one of four
+algorithms and writes, into ``out``:
 
 - ``curve.csv`` / ``curve.png``: per generation, the environment steps used so far, the best
   and mean return of the generation's evaluations, and the current solution's return on
@@ -39,7 +40,10 @@ from tqdm.auto import tqdm
 
 from ._io import atomic_write, run_lock, writable_folder
 from .catalogue import find_task, parse_task_id
+from .decoder import load_decoder
 from .engine import evaluate
+from .envs import LATENT_ID
+from .gym_family import GymFamily
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PAPER_SETTINGS, PGPE
 from .policies import MLPPolicyFamily
@@ -95,7 +99,8 @@ def optimize(
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
     Args:
-        env_id: a latent task id (a plain task id means its latent twin).
+        env_id: a latent task id (a plain task id means its latent twin), or the Gymnasium id
+            of an env outside the catalogue whose ``decoder`` ``pretrain(env=...)`` made.
         decoder: a bundled name or a path (default: the task's bundled decoder).
         algo: one of :data:`ALGOS`.
         generations: search generations (default: the paper's for the family); SB3 algorithms
@@ -110,9 +115,26 @@ def optimize(
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
-    latent_id, task_id = _latent_id(env_id)
-    family = find_task(task_id).family
-    settings = dict(PAPER_SETTINGS[family])
+    loaded = load_decoder(decoder) if decoder is not None else None
+    gym_family = loaded.family.spec if loaded is not None and isinstance(loaded.family.spec, GymFamily) else None
+    if gym_family is None:
+        latent_id, task_id = _latent_id(env_id)
+        settings = dict(PAPER_SETTINGS[find_task(task_id).family])
+        kwargs = {} if decoder is None else {"decoder": decoder}
+        threshold = success_threshold(task_id)
+
+        def make_env() -> gym.Env:
+            return gym.make(find_task(task_id).env_id, render_mode="rgb_array")
+    else:  # any Gymnasium env, through the generic latent env
+        if env_id != gym_family.env_id:
+            raise ValueError(f"decoder {loaded!r} is for {gym_family.env_id}, not {env_id}")
+        latent_id, task_id = LATENT_ID, env_id
+        settings = dict(gym_family.pgpe)
+        kwargs = {"env": env_id, "decoder": loaded}
+        threshold = gym.spec(env_id).reward_threshold
+
+        def make_env() -> gym.Env:
+            return gym_family.make_env(render_mode="rgb_array")
     planned = settings.pop("generations")
     generations = planned if generations is None else generations
     for label, value, low in (("generations", generations, 1), ("final_episodes", final_episodes, 1),
@@ -120,8 +142,7 @@ def optimize(
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
     if video is not None:
-        _check_video(Path(video), task_id, family)
-    kwargs = {} if decoder is None else {"decoder": decoder}
+        _check_video(Path(video), task_id, make_env)
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
     seed_limit = EVAL_SEED - envs.num_envs * envs.episodes  # the search's episode seeds stay below EVAL_SEED
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
@@ -157,7 +178,7 @@ def optimize(
         if video is not None:
             writable_folder(Path(video).parent, "the --video folder")
         start = time.perf_counter()
-        bar = tqdm(total=generations, desc=f"{algo} on {latent_id.removeprefix('latent_envs/')}", unit="gen",
+        bar = tqdm(total=generations, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         try:
             runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
@@ -167,12 +188,12 @@ def optimize(
         final = score(solution, final_episodes, EVAL_SEED)
         space = envs.single_action_space
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
-        result = OptimizeResult(latent_id, algo, name, seed, envs.latent_code(action), action, final, used, curve,
-                                out)
+        result = OptimizeResult(latent_id if gym_family is None else env_id, algo, name, seed,
+                                envs.latent_code(action), action, final, used, curve, out)
         params = dec.decode(result.latent_code)
-        _save(result, params, time.perf_counter() - start)
+        _save(result, params, time.perf_counter() - start, task_id, threshold)
         if video is not None:
-            write_video(task_id, dec.family, params, Path(video), EVAL_SEED)
+            write_video(make_env, dec.family, params, Path(video), EVAL_SEED)
     return result
 
 
@@ -290,34 +311,36 @@ def float32_values(values: np.ndarray) -> list[float]:
 _RENDER = "pip install 'latent-envs[render]'"
 
 
-def _check_video(path: Path, task_id: str, family: str) -> None:
-    """A ValueError before the search unless ``path`` names a video file and ``task_id`` (of
-    ``family``) renders here (one frame)."""
+def _check_video(path: Path, task_id: str, make_env: Callable[[], gym.Env]) -> None:
+    """A ValueError before the search unless ``path`` names a video file and the env of
+    ``task_id``, ``make_env()``, renders here (one frame)."""
     if path.suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--video {path}: the file name must end in .gif or .mp4")
     _require("imageio", "imageio", _RENDER)
-    if family == "mountaincar":
-        _require("pygame", "pygame (Mountain Car's renderer)", _RENDER)
     if path.suffix.lower() == ".mp4":
         _require("imageio_ffmpeg", "imageio-ffmpeg for .mp4 (.gif needs none)", "pip install imageio-ffmpeg")
     if path.is_dir():
         raise ValueError(f"--video {path}: a folder, not a file path")
-    env = gym.make(find_task(task_id).env_id, render_mode="rgb_array")
+    env = None
     try:
+        env = make_env()
         env.reset(seed=0)
         env.render()
     except Exception as error:  # the renderers fail in their own ways (mujoco.FatalError, pygame.error, ...)
-        hint = " (without a display, set MUJOCO_GL=egl or MUJOCO_GL=osmesa)" if family != "mountaincar" else ""
-        raise ValueError(f"--video {path}: cannot render {task_id}{hint}: {type(error).__name__}: {error}") from None
+        hint = "" if "pygame" in str(error) else " (a MuJoCo env without a display: set MUJOCO_GL=egl or osmesa)"
+        raise ValueError(f"--video {path}: cannot render {task_id}{hint}: {type(error).__name__}: {error} "
+                         f"({_RENDER} installs the renderers' packages)") from None
     finally:
-        env.close()
+        if env is not None:
+            env.close()
 
 
-def write_video(task_id: str, family: MLPPolicyFamily, params: np.ndarray, path: Path, seed: int) -> Path:
-    """Render one episode (reset with ``seed``) of policy ``params`` on ``task_id`` to ``path``
-    (GIF or MP4, by its suffix), at the env's frame rate."""
+def write_video(make_env: Callable[[], gym.Env], family: MLPPolicyFamily, params: np.ndarray, path: Path,
+                seed: int) -> Path:
+    """Render one episode (reset with ``seed``) of policy ``params`` on ``make_env()``, an env made
+    with ``render_mode="rgb_array"``, to ``path`` (GIF or MP4, by its suffix), at its frame rate."""
     iio = _require("imageio.v3", "imageio", _RENDER)
-    env = gym.make(find_task(task_id).env_id, render_mode="rgb_array")
+    env = make_env()
     policy = family.to_module(params)
     try:
         obs, _ = env.reset(seed=seed)
@@ -347,7 +370,7 @@ def _write_curve(path: Path, curve: list[dict[str, float]]) -> None:
     atomic_write(path, write)
 
 
-def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
+def _save(result: OptimizeResult, params: np.ndarray, seconds: float, task_id: str, threshold: float | None) -> None:
     out = result.out
     _write_curve(out / "curve.csv", result.curve)
 
@@ -373,8 +396,7 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float) -> None:
         seconds=round(seconds, 2),
     )
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
-    plot_curve(result.curve, out / "curve.png", f"{result.algo} on {result.env_id.removeprefix('latent_envs/')}",
-               threshold=success_threshold(_latent_id(result.env_id)[1]))
+    plot_curve(result.curve, out / "curve.png", f"{result.algo} on {task_id}", threshold=threshold)
 
 
 def success_threshold(task_id: str) -> float | None:

@@ -25,7 +25,8 @@ import torch
 
 from ._deprecation import deprecated
 from ._io import read_rows
-from .catalogue import load_family
+from .catalogue import FamilySpec, load_family
+from .gym_family import GymFamily
 
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
 
@@ -34,8 +35,9 @@ class MLPPolicyFamily:
     """All MLP policies of one shape for one environment family.
 
     Args:
-        family: a catalogue family, e.g. ``"mountaincar"`` (see :data:`latent_envs.FAMILY_NAMES`).
-        size: a size name of the catalogue (``"small"``, ``"medium"``, ``"large"``).
+        family: a catalogue family, e.g. ``"mountaincar"`` (see :data:`latent_envs.FAMILY_NAMES`),
+            or a :class:`~latent_envs.gym_family.GymFamily` (any Gymnasium env).
+        size: a size name of the family (``"small"``, ``"medium"``, ``"large"``).
 
     Example::
 
@@ -45,11 +47,12 @@ class MLPPolicyFamily:
         torch.Size([8, 5, 1])
     """
 
-    def __init__(self, family: str, size: str):
-        spec = load_family(family)
+    def __init__(self, family: str | GymFamily, size: str):
+        spec = family_spec(family)
         if size not in spec.policy_sizes:
-            raise ValueError(f"unknown policy size {size!r} for {family}; known: {', '.join(spec.policy_sizes)}")
-        self.family = family
+            raise ValueError(f"unknown policy size {size!r} for {spec.name}; known: {', '.join(spec.policy_sizes)}")
+        self.spec = spec  #: the family's definition: a catalogue FamilySpec or a GymFamily
+        self.family: str = spec.name  #: its name: a catalogue family, or a Gymnasium id
         self.size = size
         self.hidden = spec.policy_sizes[size]
         self.observation_dim = spec.observation_dim
@@ -238,9 +241,16 @@ class _MLPActions(torch.autograd.Function):
         return None, grad, dx
 
 
-def policy_family(family: str | None = None, size: str = "medium", *, env_family: str | None = None) -> MLPPolicyFamily:
-    """The (cached) :class:`MLPPolicyFamily` of ``family`` and ``size`` (``env_family``: the
-    deprecated spelling of ``family``)."""
+def family_spec(family: str | FamilySpec | GymFamily) -> FamilySpec | GymFamily:
+    """The definition of ``family``: a catalogue name's :class:`FamilySpec`, or the object itself."""
+    return load_family(family) if isinstance(family, str) else family
+
+
+def policy_family(family: str | GymFamily | None = None, size: str = "medium", *,
+                  env_family: str | None = None) -> MLPPolicyFamily:
+    """The (cached) :class:`MLPPolicyFamily` of ``family`` (a catalogue name or a
+    :class:`~latent_envs.gym_family.GymFamily`) and ``size`` (``env_family``: the deprecated
+    spelling of ``family``)."""
     if env_family is not None:
         deprecated("policy_family(env_family=...)", "policy_family(family=...)")
         family = env_family
@@ -253,5 +263,5 @@ _CHECK_BYTES = 16 * 2**20
 
 
 @functools.cache
-def _policy_family(family: str, size: str) -> MLPPolicyFamily:
+def _policy_family(family: str | GymFamily, size: str) -> MLPPolicyFamily:
     return MLPPolicyFamily(family, size)

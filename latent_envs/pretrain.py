@@ -1,6 +1,7 @@
 """The unsupervised pipeline in one call: generate + filter a dataset, train, save a decoder.
 
-``pretrain(out=DIR)`` writes ``DIR/dataset.npz`` (the recipe), ``DIR/checkpoint.safetensors``
+``pretrain(out=DIR)`` writes ``DIR/dataset.npz`` (the recipe; for an env outside the catalogue,
+first its profile ``DIR/env.json`` and probe states ``DIR/probes.npy``), ``DIR/checkpoint.safetensors``
 (every epoch; tensors and JSON, no pickle), then the decoder of the last epoch (``DIR/decoder.*``,
 the paper's) and the decoder of the best hold-out epoch (``DIR/best/decoder.*``). Called again
 on the same folder it resumes: the dataset is reused and training continues from its last
@@ -19,17 +20,22 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from . import __version__
 from ._deprecation import deprecated
-from ._io import run_lock
+from ._io import atomic_write, run_lock
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
+from .catalogue import FAMILY_NAMES
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
+from .gym_family import POLICY_SIZES, GymFamily, profile_env
 from .policies import policy_family
 
 CHECKPOINT = "checkpoint.safetensors"
+#: an env outside the catalogue: its GymFamily (JSON) and probe states (.npy), measured once per run
+ENV_FILE, PROBES_FILE = "env.json", "probes.npy"
 #: the pickle checkpoint of latent-envs 0.1, never loaded
 LEGACY_CHECKPOINT = "checkpoint.pt"
 
@@ -48,34 +54,45 @@ def pretrain(
     *,
     env: str | None = None,
 ) -> Decoder:
-    """Run (or resume) the pipeline for a ``family`` and policy ``size``; return the final
-    decoder, also saved in ``out``.
+    """Run (or resume) the pipeline for a catalogue ``family``, or for any Gymnasium ``env``
+    id, and policy ``size``; return the final decoder, also saved in ``out``.
 
-    ``config`` holds the training settings other than ``latent_dim`` and ``seed``, which
-    always come from the arguments of the same name. ``env`` is the deprecated spelling of
-    ``family``.
+    An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.gym_family.profile_env`:
+    its standardisation box, its probe states), into ``out/env.json`` and ``out/probes.npy``;
+    its one task is the env's own reward. ``config`` holds the training settings other than
+    ``latent_dim`` and ``seed``, which always come from the arguments of the same name. A
+    catalogue family's name as ``env`` is the deprecated spelling of ``family``.
     """
-    if env is not None:
-        deprecated("pretrain(env=...)", "pretrain(family=...)")
-        family = env
-    if family is None:
-        raise TypeError("pretrain() needs a family, e.g. pretrain('mountaincar', 'medium', out=...)")
+    if env is not None and family is not None:
+        raise TypeError("pretrain() takes a family or an env, not both")
+    if env is not None and env in FAMILY_NAMES:
+        deprecated("pretrain(env=<family>)", "pretrain(family=<family>)")
+        family, env = env, None
+    if family is None and env is None:
+        raise TypeError("pretrain() needs a family or an env, e.g. pretrain('mountaincar', 'medium', out=...)")
     out = Path(out)
-    config = resolve_config(replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed), family)
+    config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed)
     if config.epochs < 1:
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
-    policy_family(family, size)  # a ValueError for an unknown family or size
+    if family is not None:
+        policy_family(family, size)  # a ValueError for an unknown family or size
+    elif size not in POLICY_SIZES:
+        raise ValueError(f"unknown policy size {size!r}; known: {', '.join(POLICY_SIZES)}")
     check_recipe(n, keep, k)
     with run_lock(out):
         if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
             raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
                              "(unsafe); remove it to train afresh, or use another --out")
-        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress)
+        states = None
+        if env is not None:
+            family, states = env_profile(out, env, size, seed, progress)
+        config = resolve_config(config, family)
+        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress, states)
         if finished_run(out, config.epochs) is not None:
             read_checkpoint(out / CHECKPOINT, config, dataset)  # a ValueError if of other settings
             return Decoder.load(out)
         start = time.perf_counter()
-        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress)
+        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress, states=states)
         timings = {**dataset.timings, "train_this_run": time.perf_counter() - start}
         final = _decoder(result, dataset, result.model.state_dict(), timings)
         final.save(out)
@@ -102,17 +119,47 @@ def _card_epochs(card: Path) -> int | None:
         return None
 
 
-def _dataset(path: Path, family: str, size: str, n: int, seed: int, keep: float, k: int,
-             progress: bool | None) -> PolicyDataset:
+def env_profile(out: Path, env_id: str, size: str, seed: int, progress: bool | None) -> tuple[GymFamily, np.ndarray]:
+    """The profile of ``env_id`` in run folder ``out`` (``env.json``, ``probes.npy``), checked
+    to be of ``env_id``, or measured with ``seed`` and saved there."""
+    family_file, probes_file = out / ENV_FILE, out / PROBES_FILE
+    if family_file.exists() and probes_file.exists():
+        try:
+            family = GymFamily.from_json(json.loads(family_file.read_text()))
+            states = np.load(probes_file, allow_pickle=False)
+        except (OSError, ValueError, UnicodeDecodeError) as error:
+            raise ValueError(f"{out}: unreadable env profile ({error})") from None
+        if family.env_id != env_id:
+            raise ValueError(f"{out} holds a run of {family.env_id}, not {env_id}; use another --out")
+        if states.ndim != 2 or states.shape[1] != family.observation_dim or not np.isfinite(states).all():
+            raise ValueError(f"{probes_file}: not {family.observation_dim}-D finite probe states")
+        return family, states
+    family, states = profile_env(env_id, size, seed, progress)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def write_probes(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.save(f, states, allow_pickle=False)
+
+    atomic_write(probes_file, write_probes)
+    atomic_write(family_file, lambda tmp: Path(tmp).write_text(json.dumps(family.to_json(), indent=2) + "\n"))
+    return family, states
+
+
+def _dataset(path: Path, family: str | GymFamily, size: str, n: int, seed: int, keep: float, k: int,
+             progress: bool | None, states: np.ndarray | None) -> PolicyDataset:
     """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
     if path.exists():
         dataset = PolicyDataset.load(path)
         wanted = (family, size, seed, n, keep, k)
         found = (dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k)
         if found != wanted:
-            raise ValueError(f"{path} holds a dataset {found}, not {wanted}; use another --out")
+            def show(recipe: tuple) -> tuple:
+                return (getattr(recipe[0], "name", recipe[0]), *recipe[1:])
+
+            raise ValueError(f"{path} holds a dataset {show(found)}, not {show(wanted)}; use another --out")
         return dataset
-    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress)
+    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress, states=states)
     dataset.save(path)
     return dataset
 
@@ -129,7 +176,8 @@ def _decoder(result: TrainResult, dataset: PolicyDataset, state: dict[str, torch
     history = result.history
     epoch = min(range(len(history)), key=lambda i: history[i]["holdout"]) if best else len(history) - 1
     card = {
-        "family": dataset.family,
+        "family": dataset.family_name,
+        **({"env": dataset.family.to_json()} if isinstance(dataset.family, GymFamily) else {}),
         "size": dataset.size,
         "dataset": {"seed": dataset.seed, "n": dataset.n, "keep": dataset.keep, "k": dataset.k, "kept": len(dataset)},
         "training": asdict(result.config),

@@ -39,9 +39,17 @@ def make_simulator(family: str, capacity: int, threads: int = 1) -> Simulator:
     return family_module(family).simulator(capacity, threads)
 
 
+#: the latent env of any Gymnasium env: ``gym.make(LATENT_ID, env="Pendulum-v1", decoder=DIR)``
+LATENT_ID = "latent_envs/Latent-v0"
+
+
 def register_tasks() -> None:
     """Register every catalogue task as ``latent_envs/<Task>-v0`` and its latent twin
-    ``latent_envs/Latent<Task>-v0`` (decoder: the family's bundled one; idempotent)."""
+    ``latent_envs/Latent<Task>-v0`` (decoder: the family's bundled one), and :data:`LATENT_ID`
+    (idempotent)."""
+    if LATENT_ID not in gym.registry:
+        gym.register(id=LATENT_ID, entry_point="latent_envs.latent_env:LatentActionEnv",
+                     vector_entry_point="latent_envs.latent_env:LatentVectorEnv")
     for family in FAMILY_NAMES:
         env_cls = family_module(family).ENV
         spec = load_family(family)
@@ -64,4 +72,4 @@ def register_tasks() -> None:
                 )
 
 
-__all__ = ["FamilyModule", "Simulator", "Task", "family_module", "make_simulator", "register_tasks"]
+__all__ = ["LATENT_ID", "FamilyModule", "Simulator", "Task", "family_module", "make_simulator", "register_tasks"]

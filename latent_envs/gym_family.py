@@ -1,0 +1,222 @@
+"""Any Gymnasium env as a policy family: the method beyond the catalogue.
+
+A :class:`GymFamily` is what the pipeline needs to know of an env it was not written for: the
+box that standardises policy inputs, the action box the policies' ``tanh`` outputs are mapped
+onto, the time limit, and the defaults of the paper's settings. The env's own reward is its one
+task. :func:`profile_env` measures it, from the states random behaviour visits::
+
+    family, probes = profile_env("Pendulum-v1", seed=0)
+    policies = policy_family(family, "medium")        # an MLPPolicyFamily like any other
+
+Its episodes run through Gymnasium's own vector envs (:mod:`latent_envs.vector_rollout`), one
+batched policy forward per step for all sub-envs. Every env goes through :meth:`GymFamily.adapt`
+first: a ``Dict`` observation is flattened (``FlattenObservation``) and, unless the action box is
+already ``[-1, 1]``, actions are rescaled onto it (``RescaleAction``), so a policy acting in
+``[-1, 1]`` drives any bounded ``Box`` action space.
+
+Standardisation: observation dimensions whose box is finite use it, as the catalogue's state
+boxes do; unbounded ones use the mean and standard deviation of the states visited under
+uniformly random actions (:data:`PROFILE_EPISODES` episodes), written as the box
+``mean -+ sqrt(3) std`` whose uniform distribution has them. Probe states, on which behaviours are
+compared, are :data:`PROBES` states drawn (seeded) from those the dataset's first
+:data:`PROBE_POLICIES` random MLP policies visit.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.wrappers import FlattenObservation, RescaleAction
+
+#: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
+POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
+#: Latent PGPE settings of a family outside the catalogue: the paper's Reacher settings
+PGPE_SETTINGS: Mapping[str, Any] = MappingProxyType(
+    {"popsize": 10, "std_init": 0.3, "center_lr": 0.1, "std_lr": 0.1, "center_lr_final": 0.2, "generations": 200})
+#: the autoencoder's Adam rate outside the catalogue (1e-4 collapses decoders of 11- to 17-D MuJoCo states)
+AUTOENCODER_LR = 1e-3
+PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
+PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
+PROBES = 3000  #: probe states, at most (all visited states if fewer)
+_MIN_STD = 1e-3
+
+
+def adapt(env: gym.Env) -> gym.Env:
+    """``env`` as the policies of a :class:`GymFamily` see it: a flat ``Box`` observation and a
+    ``[-1, 1]`` action box (Gymnasium's ``FlattenObservation`` and ``RescaleAction`` where needed)."""
+    name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+    if isinstance(env.observation_space, spaces.Dict) and all(
+            isinstance(s, spaces.Box) for s in env.observation_space.spaces.values()):
+        env = FlattenObservation(env)
+    obs, act = env.observation_space, env.action_space
+    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
+        raise ValueError(f"{name}: the observation space must be a 1-D Box or a Dict of Boxes, got {obs}")
+    if not isinstance(act, spaces.Box) or len(act.shape) != 1:
+        raise ValueError(f"{name}: the action space must be a 1-D Box, got {act}")
+    if not (np.isfinite(act.low).all() and np.isfinite(act.high).all()):
+        raise ValueError(f"{name}: the action box must be bounded (policies act in [-1, 1], rescaled onto it), "
+                         f"got {act}")
+    if not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
+        env = RescaleAction(env, np.full(act.shape, -1, act.dtype), np.full(act.shape, 1, act.dtype))
+    return env
+
+
+@dataclass(frozen=True, eq=False)
+class GymFamily:
+    """A Gymnasium env outside the catalogue, as a policy family (see the module docstring).
+
+    It offers what a catalogue :class:`~latent_envs.catalogue.FamilySpec` offers the policies,
+    the pipeline and the optimizers, and is stored as JSON (:meth:`to_json`) in datasets and
+    decoder cards. Two families are equal when their JSON is.
+    """
+
+    env_id: str
+    observation_low: np.ndarray  #: the standardisation box (see the module docstring)
+    observation_high: np.ndarray
+    action_low: np.ndarray  #: the env's action box, onto which ``[-1, 1]`` is mapped
+    action_high: np.ndarray
+    max_episode_steps: int
+    policy_sizes: Mapping[str, tuple[int, ...]] = field(default_factory=lambda: POLICY_SIZES)
+    pgpe: Mapping[str, Any] = field(default_factory=lambda: PGPE_SETTINGS)
+    autoencoder_lr: float = AUTOENCODER_LR
+
+    def __post_init__(self) -> None:
+        for name in ("observation_low", "observation_high", "action_low", "action_high"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "policy_sizes", MappingProxyType({k: tuple(v) for k, v in self.policy_sizes.items()}))
+        object.__setattr__(self, "pgpe", MappingProxyType(dict(self.pgpe)))
+        low, high = self.observation_low, self.observation_high
+        if low.ndim != 1 or low.shape != high.shape or not np.all(high > low) or not np.isfinite(low + high).all():
+            raise ValueError(f"{self.env_id}: the standardisation box must be finite, 1-D, with high > low")
+        if self.action_low.ndim != 1 or self.action_low.shape != self.action_high.shape:
+            raise ValueError(f"{self.env_id}: action_low and action_high must be 1-D of one length")
+        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
+            raise ValueError(f"{self.env_id}: max_episode_steps must be a positive integer")
+
+    @property
+    def name(self) -> str:
+        """The family's name: the env id."""
+        return self.env_id
+
+    @property
+    def observation_dim(self) -> int:
+        return len(self.observation_low)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.action_low)
+
+    @property
+    def task_ids(self) -> tuple[str, ...]:
+        """Its one task: the env's own reward, named by the env id."""
+        return (self.env_id,)
+
+    def make_env(self, **kwargs: Any) -> gym.Env:
+        """``gym.make(env_id, **kwargs)``, :func:`adapt`-ed."""
+        return adapt(gym.make(self.env_id, **kwargs))
+
+    def check_env(self, env: gym.Env) -> None:
+        """A ValueError unless ``env`` (adapted) is this family's env: its id and spaces."""
+        own = env.spec.id if env.spec is not None else None
+        if own is not None and own != self.env_id:
+            raise ValueError(f"the env is {own}; the decoder's policies are for {self.env_id}")
+        obs, act = env.observation_space.shape, env.action_space
+        if obs != (self.observation_dim,) or act.shape != (self.action_dim,):
+            raise ValueError(f"the env has observation shape {obs} and action shape {act.shape}; the decoder's "
+                             f"policies are for {self.observation_dim} observations -> {self.action_dim} actions")
+
+    # -- storage -------------------------------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "observation_low": self.observation_low.tolist(),
+            "observation_high": self.observation_high.tolist(),
+            "action_low": self.action_low.tolist(),
+            "action_high": self.action_high.tolist(),
+            "max_episode_steps": self.max_episode_steps,
+            "policy_sizes": {k: list(v) for k, v in self.policy_sizes.items()},
+            "pgpe": dict(self.pgpe),
+            "autoencoder_lr": self.autoencoder_lr,
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> GymFamily:
+        """The family :meth:`to_json` wrote; a ValueError if ``data`` is not one."""
+        try:
+            return cls(**data)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"not a latent-envs env family ({error})") from None
+
+    def _key(self) -> str:
+        return json.dumps(self.to_json(), sort_keys=True)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, GymFamily) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+
+def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool | None = None,
+                ) -> tuple[GymFamily, np.ndarray]:
+    """``(family, probe states (M, S) float32)`` of Gymnasium id ``env_id``, measured with ``seed``
+    (see the module docstring); the probes come from policies ``0..PROBE_POLICIES-1`` of ``seed``
+    of ``size``, i.e. a dataset's first policies."""
+    from .policies import policy_family
+    from .vector_rollout import rollout
+
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    try:
+        env = gym.make(env_id)
+    except gym.error.Error as error:
+        raise ValueError(f"{env_id!r} is neither a latent-envs family nor a Gymnasium id that gym.make knows "
+                         f"({error})") from None
+    try:
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        if not limit:
+            raise ValueError(f"{env_id}: the env has no time limit; register it with max_episode_steps")
+        action = env.action_space
+        env = adapt(env)
+        box = env.observation_space
+        visited = _random_action_states(env, seed)
+    finally:
+        env.close()
+    bounded = np.isfinite(box.low) & np.isfinite(box.high)
+    mean, std = visited.mean(axis=0), np.maximum(visited.std(axis=0), _MIN_STD)
+    low = np.where(bounded, box.low, mean - np.sqrt(3.0) * std)
+    high = np.where(bounded, box.high, mean + np.sqrt(3.0) * std)
+    family = GymFamily(env_id, low, high, action.low, action.high, int(limit))
+    policies = policy_family(family, size)
+    visits: list[np.ndarray] = []
+    rollout(family, policies, policies.init(seed, range(PROBE_POLICIES)), np.arange(PROBE_POLICIES) + seed,
+            on_observe=visits.append, progress=progress)
+    states = np.concatenate(visits)
+    if len(states) > PROBES:
+        states = states[np.sort(np.random.default_rng(seed).choice(len(states), PROBES, replace=False))]
+    states = states.astype(np.float32)
+    states.setflags(write=False)
+    return family, states
+
+
+def _random_action_states(env: gym.Env, seed: int) -> np.ndarray:
+    """The observations of :data:`PROFILE_EPISODES` episodes of uniformly random actions."""
+    env.action_space.seed(seed)
+    states = []
+    for episode in range(PROFILE_EPISODES):
+        obs, _ = env.reset(seed=seed + episode)
+        done = False
+        while not done:
+            states.append(obs)
+            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            done = terminated or truncated
+    return np.asarray(states, dtype=np.float64)
