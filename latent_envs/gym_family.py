@@ -24,6 +24,7 @@ compared, are :data:`PROBES` states drawn (seeded) from those the dataset's firs
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -48,13 +49,29 @@ PROBES = 3000  #: probe states, at most (all visited states if fewer)
 _MIN_STD = 1e-3
 
 
+class _Rebuilt:
+    """A Gymnasium wrapper that pickles (and copies) by its constructor arguments: Gymnasium's
+    transform wrappers hold local functions, which do not pickle."""
+
+    def __reduce__(self) -> tuple[Any, tuple[gym.Env]]:
+        return functools.partial(type(self), **self._saved_kwargs), (self.env,)
+
+
+class _FlattenObservation(_Rebuilt, FlattenObservation):
+    pass
+
+
+class _RescaleAction(_Rebuilt, RescaleAction):
+    pass
+
+
 def adapt(env: gym.Env) -> gym.Env:
     """``env`` as the policies of a :class:`GymFamily` see it: a flat ``Box`` observation and a
     ``[-1, 1]`` action box (Gymnasium's ``FlattenObservation`` and ``RescaleAction`` where needed)."""
     name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
     if isinstance(env.observation_space, spaces.Dict) and all(
             isinstance(s, spaces.Box) for s in env.observation_space.spaces.values()):
-        env = FlattenObservation(env)
+        env = _FlattenObservation(env)
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
         raise ValueError(f"{name}: the observation space must be a 1-D Box or a Dict of Boxes, got {obs}")
@@ -64,7 +81,7 @@ def adapt(env: gym.Env) -> gym.Env:
         raise ValueError(f"{name}: the action box must be bounded (policies act in [-1, 1], rescaled onto it), "
                          f"got {act}")
     if not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
-        env = RescaleAction(env, np.full(act.shape, -1, act.dtype), np.full(act.shape, 1, act.dtype))
+        env = _RescaleAction(env, np.full(act.shape, -1, act.dtype), np.full(act.shape, 1, act.dtype))
     return env
 
 
@@ -155,6 +172,10 @@ class GymFamily:
             return cls(**data)
         except (TypeError, ValueError) as error:
             raise ValueError(f"not a latent-envs env family ({error})") from None
+
+    def __reduce__(self) -> tuple[Any, tuple[dict[str, Any]]]:
+        """Pickle (and copy) as its JSON."""
+        return GymFamily.from_json, (self.to_json(),)
 
     def _key(self) -> str:
         return json.dumps(self.to_json(), sort_keys=True)

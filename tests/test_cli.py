@@ -94,5 +94,5 @@ def test_deprecated_api_spellings_warn_and_still_work():
         assert policy_family(env_family="hopper", size="small") is policy_family("hopper", "small")
     with pytest.warns(DeprecationWarning, match="env_family is deprecated.*use MLPPolicyFamily.family"):
         assert policy_family("hopper").env_family == "hopper"
-    with pytest.warns(DeprecationWarning, match=r"pretrain\(env=...\) is deprecated"), pytest.raises(ValueError):
+    with pytest.warns(DeprecationWarning, match=r"pretrain\(env=<family>\) is deprecated"), pytest.raises(ValueError):
         latent_envs.pretrain(env="hopper", size="huge")  # warns, then refuses the size before writing
