@@ -13,7 +13,7 @@ steps are bit-identical to ``mj_step`` on one ``MjData``, so the two paths agree
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, ClassVar
 
 import mujoco
@@ -38,8 +38,17 @@ RENDER_KWARGS = frozenset({"render_mode", "width", "height", "camera_id", "camer
 _ASSET_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
 
 
+def check_render_kwargs(env_cls: type, kwargs: Mapping[str, Any]) -> None:
+    """A TypeError naming the keywords of ``kwargs`` that are not :data:`RENDER_KWARGS`."""
+    other = sorted(set(kwargs) - RENDER_KWARGS)
+    if other:
+        raise TypeError(
+            f"{env_cls.__name__} takes task and the rendering keywords {sorted(RENDER_KWARGS)}, not {other}: "
+            f"the task fixes the model, reward, termination and observation (the engine simulates the same)")
+
+
 @contextlib.contextmanager
-def _compiler_warnings() -> Iterator[None]:
+def compiler_warnings() -> Iterator[None]:
     """While a Gymnasium model compiles: drop :data:`_ASSET_WARNINGS` and pass other MuJoCo
     warnings to ``gymnasium.logger`` (MuJoCo's default handler prints them and appends them to
     ``MUJOCO_LOG.TXT`` in the current folder)."""
@@ -56,39 +65,16 @@ def _compiler_warnings() -> Iterator[None]:
         mujoco.set_mju_user_warning(previous)
 
 
-class MujocoTaskEnv:
-    """Mixin that turns a Gymnasium MuJoCo env into a behavioural task env.
-
-    Subclasses set ``family`` and implement :meth:`observe`, :meth:`measure`, and optionally
-    :meth:`start_memory`, :meth:`feature_params` and ``derived_fields``.
-    """
+class MujocoDefinition:
+    """A MuJoCo family's batched definition, what :class:`MujocoSimulator` calls: ``family``,
+    :meth:`observe`, :meth:`measure`, and optionally :meth:`start_memory`, :meth:`feature_params`,
+    ``derived_fields`` and :meth:`control`. Its env class (``ENV``) also gives the simulator its
+    ``model``, ``data``, ``dt``, ``frame_skip`` and ``reset(seed=...)``: :class:`MujocoTaskEnv`
+    through a Gymnasium ``MujocoEnv``, or the family's own properties."""
 
     family: ClassVar[str]
     derived_fields: ClassVar[tuple[str, ...]] = ()
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        mro = cls.__mro__
-        if MujocoEnv not in mro or mro.index(MujocoTaskEnv) > mro.index(MujocoEnv):
-            raise TypeError(f"{cls.__name__} must subclass MujocoTaskEnv before a Gymnasium MuJoCo env, e.g. "
-                            f"class {cls.__name__}(MujocoTaskEnv, HopperEnv): its step, reset and observation win")
-
-    def __init__(self, task: str, **kwargs: Any):
-        self.task = Task.from_id(task, self.family)
-        other = sorted(set(kwargs) - RENDER_KWARGS)
-        if other:
-            raise TypeError(
-                f"{type(self).__name__} takes task and the rendering keywords {sorted(RENDER_KWARGS)}, not {other}: "
-                f"the task fixes the model, reward, termination and observation (the engine simulates the same)")
-        with _compiler_warnings():
-            super().__init__(**kwargs)  # the Gymnasium env
-        utils.EzPickle.__init__(self, task, **kwargs)
-        dim = load_family(self.family).observation_dim
-        self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float64)
-        self._params = self.feature_params(self.model, self.dt)
-        self._memory: Memory | None = None  # set by reset
-
-    # -- the family's batched definition -----------------------------------------------------
     @staticmethod
     def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -104,6 +90,36 @@ class MujocoTaskEnv:
     @classmethod
     def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
         return {"dt": dt, **load_family(cls.family).parameters}
+
+    #: ``control(qvel, actions) -> (qvel, ctrl)``, applied before each physics step, for a family
+    #: whose env clips the state or the action first; None: ``ctrl = actions``
+    control: ClassVar[Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None] = None
+
+
+class MujocoTaskEnv(MujocoDefinition):
+    """Mixin that turns a Gymnasium MuJoCo env into a behavioural task env.
+
+    Subclasses set ``family`` and implement :meth:`observe`, :meth:`measure`, and optionally
+    :meth:`start_memory`, :meth:`feature_params` and ``derived_fields``.
+    """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        mro = cls.__mro__
+        if MujocoEnv not in mro or mro.index(MujocoTaskEnv) > mro.index(MujocoEnv):
+            raise TypeError(f"{cls.__name__} must subclass MujocoTaskEnv before a Gymnasium MuJoCo env, e.g. "
+                            f"class {cls.__name__}(MujocoTaskEnv, HopperEnv): its step, reset and observation win")
+
+    def __init__(self, task: str, **kwargs: Any):
+        self.task = Task.from_id(task, self.family)
+        check_render_kwargs(type(self), kwargs)
+        with compiler_warnings():
+            super().__init__(**kwargs)  # the Gymnasium env
+        utils.EzPickle.__init__(self, task, **kwargs)
+        dim = load_family(self.family).observation_dim
+        self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float64)
+        self._params = self.feature_params(self.model, self.dt)
+        self._memory: Memory | None = None  # set by reset
 
     # -- Gymnasium env: one state, without a batch axis ---------------------------------------
     def _get_obs(self) -> np.ndarray:
@@ -140,7 +156,7 @@ class MujocoSimulator(Simulator):
 
     torch_threads = 1
 
-    def __init__(self, env_cls: type[MujocoTaskEnv], capacity: int, threads: int = 0):
+    def __init__(self, env_cls: type[MujocoDefinition], capacity: int, threads: int = 0):
         self.env_cls = env_cls
         self.family = env_cls.family
         self.capacity = capacity
@@ -169,6 +185,9 @@ class MujocoSimulator(Simulator):
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
         before = {"qpos": self._fields["qpos"][slots].copy()}
+        if self.env_cls.control is not None:
+            qvel, actions = self.env_cls.control(self._fields["qvel"][slots], actions)
+            self._fields["qvel"][slots] = qvel
         self._fields["ctrl"][slots] = actions
         self._batch.step(ids=None if isinstance(slots, slice) else slots, nstep=self._env.frame_skip)
         after = {name: self._fields[name][slots] for name in self._names}
