@@ -73,6 +73,7 @@ SPECS = (
     + [Spec("reacher", "medium", k) for k in (2, 3, 8)]
     + [Spec("halfcheetah", "medium", k, lr=1e-3) for k in (5, 16)]
     + [Spec("hopper", "medium", k, lr=1e-3) for k in (5, 16)]
+    + [Spec("pointmaze", "medium", 2)]
     + [Spec("mountaincar", "large", 2, float16=True)]
 )
 

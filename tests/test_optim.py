@@ -267,17 +267,10 @@ def test_a_bad_video_path_fails_before_the_search(tmp_path, monkeypatch, capsys,
 
 
 def test_a_missing_renderer_names_the_extra(tmp_path, monkeypatch, capsys):
-    import importlib
+    import sys
 
     no_search(monkeypatch)
-    real = importlib.import_module
-
-    def without_pygame(name, *args):
-        if name == "pygame":
-            raise ImportError(name)
-        return real(name, *args)
-
-    monkeypatch.setattr(importlib, "import_module", without_pygame)
+    monkeypatch.setitem(sys.modules, "pygame", None)  # `import pygame` fails, as without the package
     assert main(["optimize", "--quiet", "--out", str(tmp_path / "run"), "--video", str(tmp_path / "x.gif")]) == 2
     err = capsys.readouterr().err
     assert "pygame" in err and "pip install 'latent-envs[render]'" in err
