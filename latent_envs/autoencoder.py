@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 from ._io import atomic_write
 from .catalogue import load_family
 from .dataset import PolicyDataset
+from .device import Device, resolve_device
 from .policies import MLPPolicyFamily
 from .probes import action_signatures, probe_states
 
@@ -187,14 +188,15 @@ def save_checkpoint(
     extra: dict,
 ) -> None:
     """Write the training state atomically as one safetensors file: the tensors (model, best
-    model, Adam moments, random generator states) as tensors, the rest (``history``, the
-    optimizer's and scheduler's settings and counters, ``extra``) as JSON in its metadata."""
+    model, Adam moments, random generator states) as CPU tensors, whatever device they train
+    on, the rest (``history``, the optimizer's and scheduler's settings and counters,
+    ``extra``) as JSON in its metadata."""
     opt = optimizer.state_dict()
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     tensors.update({f"best.{k}": v for k, v in best_state.items()})
     tensors.update({f"optimizer.{i}.{k}": v for i, state in opt["state"].items() for k, v in state.items()})
     tensors.update(generator=gen.get_state(), torch_rng=torch.get_rng_state())
-    tensors = {k: v.detach().clone().contiguous() for k, v in tensors.items()}
+    tensors = {k: v.detach().to("cpu", copy=True).contiguous() for k, v in tensors.items()}  # device-independent
     meta = {"format": CHECKPOINT_FORMAT, "history": history, "param_groups": opt["param_groups"],
             "optimizer_state": {str(i): sorted(state) for i, state in opt["state"].items()},
             "scheduler": scheduler.state_dict(), **extra}
@@ -254,14 +256,20 @@ def train_autoencoder(
     checkpoint: str | os.PathLike | None = None,
     progress: bool | None = None,
     stop_after: int | None = None,
+    device: Device = "cpu",
 ) -> TrainResult:
     """Train on ``dataset``; resume from ``checkpoint`` if it exists, and update it every epoch.
 
     ``stop_after`` ends the run after that many epochs in this call (to test resumption).
-    The result's ``config`` holds the learning rate used (the family's if ``config.lr`` is None).
+    ``device`` holds the model, the batches and the probe states, and computes the behaviour
+    loss (see :mod:`latent_envs.device`); the random draws stay on the CPU, the checkpoint and
+    the best state are CPU tensors (a run resumes on any device) and the result's model is on
+    the CPU. The result's ``config`` holds the learning rate used (the family's if
+    ``config.lr`` is None).
     """
     family = dataset.policy_family
     config = resolve_config(config, dataset.family)
+    device = resolve_device(device)
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     params = torch.from_numpy(dataset.params())
@@ -272,9 +280,11 @@ def train_autoencoder(
     if len(train_rows) < 1 or n_hold < 1:
         raise ValueError(f"dataset of {n} policies is too small for a {config.holdout:.0%} hold-out")
     states = torch.from_numpy(np.array(probe_states(dataset.family)))
-    targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy())).reshape(n, len(states), -1)
+    targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy(), device=device))
+    targets = targets.reshape(n, len(states), -1).to(device)
     train = params[train_rows]
     model = BehaviourAutoencoder(family.num_params, config.latent_dim, train.mean(0), train.std(0).clamp_min(1e-6))
+    model, params, states = model.to(device), params.to(device), states.to(device)  # indexed by CPU draws
     optimizer = torch.optim.Adam(
         model.parameters(), lr=config.lr, fused=True
     )  # one kernel per step (CPU: torch >= 2.4)
@@ -284,7 +294,7 @@ def train_autoencoder(
     m_sub = min(config.probe_subset, len(states))
     hold_states = torch.randperm(len(states), generator=gen)[:m_sub]
     history: list[dict[str, float]] = []
-    best_state = {k: v.clone() for k, v in model.state_dict().items()}
+    best_state = _cpu_state(model)
     path = Path(checkpoint) if checkpoint is not None else None
     if path is not None and path.exists():
         tensors, meta = read_checkpoint(path, config, dataset)
@@ -321,7 +331,7 @@ def train_autoencoder(
                 )
             scheduler.step(hold)
             if not history or hold < min(h["holdout"] for h in history):
-                best_state = {k: v.clone() for k, v in model.state_dict().items()}
+                best_state = _cpu_state(model)
             history.append(
                 {
                     "epoch": len(history) + 1,
@@ -336,4 +346,9 @@ def train_autoencoder(
             done += 1
             bar.update()
             bar.set_postfix(train=f"{total / count:.4f}", holdout=f"{hold:.4f}")
-    return TrainResult(model, best_state, history, train_rows.numpy(), config)
+    return TrainResult(model.cpu(), best_state, history, train_rows.numpy(), config)
+
+
+def _cpu_state(model: nn.Module) -> dict[str, torch.Tensor]:
+    """A CPU copy of ``model``'s state."""
+    return {k: v.to("cpu", copy=True) for k, v in model.state_dict().items()}

@@ -15,6 +15,8 @@ import numpy as np
 from .catalogue import FAMILY_NAMES, load_family
 
 if TYPE_CHECKING:
+    import torch
+
     from .dataset import PolicyDataset
     from .decoder import Decoder
 
@@ -51,15 +53,17 @@ def _random(args: argparse.Namespace) -> int:
 
 def _pretrain(args: argparse.Namespace) -> int:
     from .autoencoder import TrainConfig
+    from .device import resolve_device
     from .pretrain import finished_run, pretrain
 
+    device = resolve_device(args.device)
     if args.family is None:
         raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)})")
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
     decoder = pretrain(args.family, args.size, args.n, args.latent_dim, args.seed, args.out,
-                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet)
+                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet, device=device)
     losses = decoder.card["losses"]
     if done is not None:
         print(f"{args.out} holds a finished run ({done} epochs) of {decoder!r}: left untouched "
@@ -74,8 +78,10 @@ def _pretrain(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from ._io import run_lock, writable_folder
     from .decoder import load_decoder
+    from .device import resolve_device
     from .latent_space import evaluate_latent, plot_landscapes
 
+    device = resolve_device(args.device)
     decoder = load_decoder(args.decoder)
     folder, out = _evaluation_folders(args)
     data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
@@ -84,8 +90,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     plots = Path(args.plots) if args.plots else out / "plots"
     with run_lock(out):
         writable_folder(plots, "the --plots folder")
-        dataset = _evaluation_dataset(decoder, data_path, progress=not args.quiet)
-        result = evaluate_latent(decoder, dataset, box=args.box, seed=args.seed, progress=not args.quiet)
+        dataset = _evaluation_dataset(decoder, data_path, progress=not args.quiet, device=device)
+        result = evaluate_latent(decoder, dataset, box=args.box, seed=args.seed, progress=not args.quiet,
+                                 device=device)
         print(f"{decoder!r}, latent box {args.box}, {len(result.codes)} decoded policies")
         print(result.table())
         decoder.card["recovery"] = result.record(decoder)
@@ -109,7 +116,7 @@ def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
     return None, Path(args.out) if args.out else Path("runs/evaluate") / (folder.name if folder else args.decoder)
 
 
-def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool) -> PolicyDataset:
+def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool, device: torch.device) -> PolicyDataset:
     """The dataset recipe at ``path``; if there is none (a bundled decoder), the dataset of the
     decoder card's recipe, generated and saved there."""
     from .dataset import PolicyDataset, generate_dataset
@@ -118,7 +125,7 @@ def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool) -> PolicyD
         return PolicyDataset.load(path)
     recipe = decoder.card["dataset"]
     dataset = generate_dataset(decoder.card["family"], decoder.card["size"], recipe["n"], recipe["seed"],
-                               keep=recipe["keep"], k=recipe["k"], progress=progress)
+                               keep=recipe["keep"], k=recipe["k"], progress=progress, device=device)
     dataset.save(path)
     return dataset
 
@@ -146,6 +153,7 @@ def _optimize(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         overwrite=args.overwrite,
         video=args.video,
+        device=args.device,
     )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
     print(
@@ -187,6 +195,12 @@ def _family_options(parser: argparse.ArgumentParser, required: bool) -> None:
     parser.add_argument("--policy", dest="size", action=_Renamed, help=argparse.SUPPRESS)
 
 
+def _device_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--device``: where ``what``."""
+    parser.add_argument("--device", default="cpu", help=f"where {what}, the physics staying on the CPU: cpu "
+                        "(default), cuda, cuda:N or auto (CUDA if present)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .autoencoder import TrainConfig
     from .optimize import ALGOS, QUICK_TRIAL
@@ -208,8 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     random.add_argument("--episodes", type=int, default=1, help="episodes per policy")
     random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes")
     random.add_argument("--task", nargs="+", help="task ids (default: every task of the family)")
-    random.add_argument("--device", default="cpu",
-                        help="where the policy forward runs: cpu (default), cuda, cuda:N or auto (CUDA if present)")
+    _device_option(random, "the policy forward runs")
     random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.set_defaults(run=_random)
 
@@ -236,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
                      "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")
+    _device_option(pre, "the dataset's policy forward and the training run")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.set_defaults(run=_pretrain)
 
@@ -261,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--seed", type=int, default=0, help="episode seed")
     ev.add_argument("--plots", help="folder for the PNGs (default: plots/ in --out)")
+    _device_option(ev, "the decoding and the policy forward run")
     ev.add_argument("--quiet", action="store_true", help="no progress bars")
     ev.set_defaults(run=_evaluate)
 
@@ -282,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "holds another run, unless --overwrite")
     opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
     opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
+    _device_option(opt, "the decoding, the policy forward and SB3's networks run")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(run=_optimize)
 

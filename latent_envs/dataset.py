@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import atomic_write
+from .device import Device, resolve_device
 from .novelty import novelty
 from .policies import MLPPolicyFamily, policy_family
 from .probes import action_signatures, probe_states
@@ -106,14 +107,17 @@ def generate_dataset(
     keep: float = 0.9,
     k: int = 15,
     progress: bool | None = None,
+    device: Device = "cpu",
 ) -> PolicyDataset:
     """Draw ``n`` random policies and keep the most novel fraction ``keep``.
 
     ``keep=0.9`` reads the paper's "10% novelty-based cut-down" as dropping the 10% least
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
-    between the policies' actions on the family's probe states (exact kNN).
+    between the policies' actions on the family's probe states (exact kNN). ``device`` is where
+    the policies' actions are computed; the kNN runs on the CPU.
     """
     check_recipe(n, keep, k)
+    device = resolve_device(device)
     fam = policy_family(family, size)
     states = probe_states(family)
     timings = {}
@@ -122,7 +126,7 @@ def generate_dataset(
     block = 2048
     for s in range(0, n, block):  # regenerate block by block: weights never all in memory
         idx = np.arange(s, min(s + block, n))
-        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states)
+        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states, device=device)
     timings["generate"] = time.perf_counter() - start
     start = time.perf_counter()
     scores = novelty(signatures, k, seed=seed, progress=progress).astype(np.float32)

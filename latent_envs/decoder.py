@@ -24,6 +24,7 @@ from torch import nn
 
 from ._io import atomic_write
 from .autoencoder import decoder_network
+from .device import Device, resolve_device
 from .policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
@@ -76,11 +77,14 @@ class Decoder:
             return np.maximum(q[1] - 1.5 * iqr, q[0]), np.minimum(q[3] + 1.5 * iqr, q[4])
         raise ValueError(f"unknown latent box {reading!r}; known: {', '.join(BOXES)}")
 
-    def decode(self, z: np.ndarray | torch.Tensor) -> np.ndarray:
+    def decode(self, z: np.ndarray | torch.Tensor, device: Device = "cpu") -> np.ndarray:
         """Policy parameters ``(n, P)`` float32 for codes ``(n, k)`` (or ``(P,)`` for ``(k,)``).
 
         Computed in float64 and rounded: float32 matrix products round differently for
-        different batch sizes, and one ulp of a weight can change a whole episode.
+        different batch sizes, and one ulp of a weight can change a whole episode. ``device``
+        is where (see :mod:`latent_envs.device`), in float64 there too: a GPU's float64 sums
+        may differ from the CPU's in their last bits, so that, rarely, a weight rounds to the
+        neighbouring float32.
         """
         codes = torch.as_tensor(np.asarray(z, dtype=np.float32))
         single = codes.ndim == 1
@@ -91,8 +95,11 @@ class Decoder:
             )
         if not torch.isfinite(codes).all():
             raise ValueError("latent codes contain NaN or inf")
+        device = resolve_device(device)
+        network = self._network64 if device.type == "cpu" else copy.deepcopy(self._network64).to(device)
+        std, mean = self.std.double().to(device), self.mean.double().to(device)
         with torch.no_grad():  # in float64, so that a code decodes the same alone or in any batch
-            out = (self._network64(codes.double()) * self.std.double() + self.mean.double()).float().numpy()
+            out = (network(codes.double().to(device)) * std + mean).float().cpu().numpy()
         return out[0] if single else out
 
     def decode_torch(self, z: torch.Tensor) -> torch.Tensor:

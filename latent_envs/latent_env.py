@@ -84,6 +84,7 @@ from gymnasium.vector.utils import batch_space
 
 from .catalogue import find_task, load_family
 from .decoder import Decoder, list_pretrained, load_decoder
+from .device import Device, resolve_device
 from .engine import evaluate
 from .envs import Task
 
@@ -300,18 +301,21 @@ class LatentVectorEnv(VectorEnv):
         env: a task id, e.g. ``"latent_envs/MountainCarStandard-v0"``.
         decoder, episodes, normalize_action, render_mode: as for :class:`LatentActionEnv`.
         num_envs: codes evaluated per step.
+        device: where the codes are decoded and the rollout's policy forward runs (see
+            :mod:`latent_envs.device`; the physics and the rendering replays stay on the CPU).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(RENDER_MODES)}
 
     def __init__(
         self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True,
-        render_mode: str | None = None,
+        render_mode: str | None = None, device: Device = "cpu",
     ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(env, str):
             raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
+        self.device = resolve_device(device)  #: where codes are decoded and the policy forward runs
         spec = find_task(env)
         task = Task.from_id(spec.id)
         single = gym.make(spec.env_id)  # for its spaces
@@ -375,11 +379,12 @@ class LatentVectorEnv(VectorEnv):
         self._pending = [None] * self.num_envs
         result = evaluate(
             [t.spec.id for t in problem.tasks],
-            self.decoder.decode(codes),
+            self.decoder.decode(codes, self.device),
             policy=self.decoder.family,
             episodes=self.episodes,
             seed=seeds,
             progress=False,
+            device=self.device,
         )
         own = result.returns[problem.task.spec.id]
         lengths = result.lengths[problem.task.spec.id]

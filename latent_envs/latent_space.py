@@ -22,6 +22,7 @@ from ._io import atomic_write
 from .catalogue import load_family
 from .dataset import PolicyDataset
 from .decoder import DEFAULT_BOX, Decoder
+from .device import Device, resolve_device
 from .engine import evaluate
 
 GRID_POINTS = {1: 100, 2: 50, 3: 17}
@@ -84,12 +85,14 @@ def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
 
 
 def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None,
-                    cache: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
+                    cache: str | os.PathLike | None = None, device: Device = "cpu") -> dict[str, np.ndarray]:
     """One-episode return of every kept policy of ``dataset``, per task of its family.
 
     ``cache``: an ``.npz`` file that holds them — read when it exists (and checked to fit the
-    dataset), else computed and written there atomically.
+    dataset), else computed and written there atomically. ``device``: where the policy forward
+    runs (see :func:`latent_envs.evaluate`).
     """
+    device = resolve_device(device)
     tasks = list(load_family(dataset.family).tasks)
     path = Path(cache) if cache is not None else None
     if path is not None and path.exists():
@@ -101,7 +104,8 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
         if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
             raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
         return found
-    data = evaluate(tasks, dataset.params(), policy=dataset.policy_family, seed=seed, progress=progress)
+    data = evaluate(tasks, dataset.params(), policy=dataset.policy_family, seed=seed, progress=progress,
+                    device=device)
     result = {t: data.returns[t][:, 0] for t in tasks}
     if path is not None:
         def write(tmp: str) -> None:
@@ -114,18 +118,23 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
 
 def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT_BOX, seed: int = 0,
                     progress: bool | None = None,
-                    dataset_scores: Mapping[str, np.ndarray] | None = None) -> LatentEvaluation:
+                    dataset_scores: Mapping[str, np.ndarray] | None = None,
+                    device: Device = "cpu") -> LatentEvaluation:
     """Score the decoded grid and the dataset's policies on every task of the family (one
     episode each; episode seeds as :func:`latent_envs.evaluate`). ``dataset_scores``, the
-    :func:`dataset_returns` of the same dataset and seed, skips the dataset's rollouts."""
+    :func:`dataset_returns` of the same dataset and seed, skips the dataset's rollouts.
+    ``device`` is where the codes are decoded and the policy forward runs (see
+    :mod:`latent_envs.device`)."""
+    device = resolve_device(device)
     if (dataset.family, dataset.size) != (decoder.card["family"], decoder.card["size"]):
         raise ValueError(f"dataset of {dataset.family}-{dataset.size} policies, decoder of "
                          f"{decoder.card['family']}-{decoder.card['size']}")
     tasks = list(load_family(dataset.family).tasks)
     codes = latent_grid(decoder, box, seed)
-    latent = evaluate(tasks, decoder.decode(codes), policy=decoder.family, seed=seed, progress=progress)
+    latent = evaluate(tasks, decoder.decode(codes, device), policy=decoder.family, seed=seed, progress=progress,
+                      device=device)
     if dataset_scores is None:
-        dataset_scores = dataset_returns(dataset, seed, progress)
+        dataset_scores = dataset_returns(dataset, seed, progress, device=device)
     elif set(dataset_scores) != set(tasks) or any(len(dataset_scores[t]) != len(dataset) for t in tasks):
         raise ValueError(f"dataset_scores must hold {len(dataset)} returns for each of {', '.join(tasks)}")
     return LatentEvaluation(codes, {t: latent.returns[t][:, 0] for t in tasks}, dict(dataset_scores), box, seed)

@@ -39,6 +39,7 @@ from tqdm.auto import tqdm
 
 from ._io import atomic_write, run_lock, writable_folder
 from .catalogue import find_task, parse_task_id
+from .device import Device, resolve_device
 from .engine import evaluate
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PAPER_SETTINGS, PGPE
@@ -91,6 +92,7 @@ def optimize(
     progress: bool | None = None,
     overwrite: bool = False,
     video: str | os.PathLike | None = None,
+    device: Device = "cpu",
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -107,9 +109,12 @@ def optimize(
         progress: a progress bar per generation (default: on a terminal).
         overwrite: replace the outputs of another run in ``out`` (otherwise a ValueError).
         video: a ``.gif`` (or ``.mp4``, with imageio-ffmpeg) path for the solution's episode.
+        device: where the codes are decoded and the rollouts' policy forward runs, and SB3's
+            networks (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
+    device = resolve_device(device)
     latent_id, task_id = _latent_id(env_id)
     family = find_task(task_id).family
     settings = dict(PAPER_SETTINGS[family])
@@ -122,7 +127,7 @@ def optimize(
     if video is not None:
         _check_video(Path(video), task_id, family)
     kwargs = {} if decoder is None else {"decoder": decoder}
-    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], **kwargs).unwrapped
+    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], device=device, **kwargs).unwrapped
     seed_limit = EVAL_SEED - envs.num_envs * envs.episodes  # the search's episode seeds stay below EVAL_SEED
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
         raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
@@ -135,8 +140,9 @@ def optimize(
     used = 0
 
     def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
-        params = dec.decode(envs.latent_code(action)[None])
-        result = evaluate(task_id, params, policy=dec.family, episodes=episodes, seed=seed_, progress=False)
+        params = dec.decode(envs.latent_code(action)[None], device)
+        result = evaluate(task_id, params, policy=dec.family, episodes=episodes, seed=seed_, progress=False,
+                          device=device)
         return result.returns[task_id][0]
 
     def record(rewards: np.ndarray, steps: int, solution: np.ndarray) -> None:
@@ -169,7 +175,7 @@ def optimize(
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
         result = OptimizeResult(latent_id, algo, name, seed, envs.latent_code(action), action, final, used, curve,
                                 out)
-        params = dec.decode(result.latent_code)
+        params = dec.decode(result.latent_code, device)
         _save(result, params, time.perf_counter() - start)
         if video is not None:
             write_video(task_id, dec.family, params, Path(video), EVAL_SEED)
@@ -224,7 +230,8 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action)
     if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
         model = sb3.PPO(
-            "MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3, seed=seed, verbose=0
+            "MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3, seed=seed, verbose=0,
+            device=envs.device,
         )
     else:
         model = sb3.SAC(
@@ -236,6 +243,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
             learning_rate=1e-3,
             seed=seed,
             verbose=0,
+            device=envs.device,
         )
     obs0 = np.zeros((1,) + env.observation_space.shape, dtype=np.float32)
 

@@ -27,6 +27,7 @@ from ._io import run_lock
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
+from .device import Device, resolve_device
 from .policies import policy_family
 
 CHECKPOINT = "checkpoint.safetensors"
@@ -47,13 +48,15 @@ def pretrain(
     progress: bool | None = None,
     *,
     env: str | None = None,
+    device: Device = "cpu",
 ) -> Decoder:
     """Run (or resume) the pipeline for a ``family`` and policy ``size``; return the final
     decoder, also saved in ``out``.
 
     ``config`` holds the training settings other than ``latent_dim`` and ``seed``, which
-    always come from the arguments of the same name. ``env`` is the deprecated spelling of
-    ``family``.
+    always come from the arguments of the same name. ``device`` is where the dataset's policy
+    forward and the training run (see :mod:`latent_envs.device`); checkpoints hold CPU
+    tensors, so a run resumes on any device. ``env`` is the deprecated spelling of ``family``.
     """
     if env is not None:
         deprecated("pretrain(env=...)", "pretrain(family=...)")
@@ -66,16 +69,17 @@ def pretrain(
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
     policy_family(family, size)  # a ValueError for an unknown family or size
     check_recipe(n, keep, k)
+    device = resolve_device(device)
     with run_lock(out):
         if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
             raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
                              "(unsafe); remove it to train afresh, or use another --out")
-        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress)
+        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress, device)
         if finished_run(out, config.epochs) is not None:
             read_checkpoint(out / CHECKPOINT, config, dataset)  # a ValueError if of other settings
             return Decoder.load(out)
         start = time.perf_counter()
-        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress)
+        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress, device=device)
         timings = {**dataset.timings, "train_this_run": time.perf_counter() - start}
         final = _decoder(result, dataset, result.model.state_dict(), timings)
         final.save(out)
@@ -103,7 +107,7 @@ def _card_epochs(card: Path) -> int | None:
 
 
 def _dataset(path: Path, family: str, size: str, n: int, seed: int, keep: float, k: int,
-             progress: bool | None) -> PolicyDataset:
+             progress: bool | None, device: torch.device) -> PolicyDataset:
     """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
     if path.exists():
         dataset = PolicyDataset.load(path)
@@ -112,7 +116,7 @@ def _dataset(path: Path, family: str, size: str, n: int, seed: int, keep: float,
         if found != wanted:
             raise ValueError(f"{path} holds a dataset {found}, not {wanted}; use another --out")
         return dataset
-    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress)
+    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress, device=device)
     dataset.save(path)
     return dataset
 

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from .catalogue import load_family
+from .device import Device, resolve_device
 from .policies import MLPPolicyFamily
 
 
@@ -34,17 +35,19 @@ def probe_states(family: str) -> np.ndarray:
 
 
 def action_signatures(
-    family: MLPPolicyFamily, params: np.ndarray, states: np.ndarray, batch: int = 16
+    family: MLPPolicyFamily, params: np.ndarray, states: np.ndarray, batch: int = 16, device: Device = "cpu"
 ) -> np.ndarray:
     """``(N, M * A)`` float32: each policy's actions on ``states``, flattened.
 
-    Policies go through in small batches, so that activations stay in cache.
+    Policies go through in small batches, so that activations stay in cache; ``device`` is
+    where their forward runs (see :mod:`latent_envs.device`).
     """
-    probe = torch.from_numpy(np.array(states, dtype=np.float32))
+    device = resolve_device(device)
+    probe = torch.from_numpy(np.array(states, dtype=np.float32)).to(device)
     out = np.empty((len(params), len(states) * family.action_dim), dtype=np.float32)
     with torch.inference_mode():
         for start in range(0, len(params), batch):
-            chunk = torch.from_numpy(np.ascontiguousarray(params[start : start + batch], dtype=np.float32))
-            out[start : start + len(chunk)] = family.actions(chunk, probe).reshape(len(chunk), -1).numpy()
+            chunk = torch.from_numpy(np.ascontiguousarray(params[start : start + batch], dtype=np.float32)).to(device)
+            out[start : start + len(chunk)] = family.actions(chunk, probe).reshape(len(chunk), -1).cpu().numpy()
     return out
 
