@@ -109,8 +109,8 @@ def optimize(
         progress: a progress bar per generation (default: on a terminal).
         overwrite: replace the outputs of another run in ``out`` (otherwise a ValueError).
         video: a ``.gif`` (or ``.mp4``, with imageio-ffmpeg) path for the solution's episode.
-        device: where the codes are decoded and the rollouts' policy forward runs, and SB3's
-            networks (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
+        device: where the codes are decoded, the rollouts' policy forward runs and SB3's networks
+            train (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")

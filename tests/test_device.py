@@ -92,7 +92,7 @@ def test_optimize_on_the_cpu_is_the_default_bit_for_bit(default_search, tmp_path
     assert result.curve == default_search.curve
 
 
-def test_auto_is_the_cpu_without_a_gpu():
+def test_auto_is_cuda_when_torch_sees_a_gpu_else_the_cpu():
     assert resolve_device("auto") == torch.device("cuda" if CUDA else "cpu")
     envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=2, device="auto").unwrapped
     assert envs.device == resolve_device("auto")
