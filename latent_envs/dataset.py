@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import atomic_write
+from .device import Device, resolve_device
 from .gym_family import GymFamily
 from .novelty import novelty
 from .policies import MLPPolicyFamily, policy_family
@@ -117,6 +118,7 @@ def generate_dataset(
     k: int = 15,
     progress: bool | None = None,
     states: np.ndarray | None = None,
+    device: Device = "cpu",
 ) -> PolicyDataset:
     """Draw ``n`` random policies and keep the most novel fraction ``keep``.
 
@@ -124,9 +126,11 @@ def generate_dataset(
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
     between the policies' actions on the probe ``states`` (default: the catalogue family's,
     :func:`~latent_envs.probes.probe_states`; a GymFamily's come from
-    :func:`~latent_envs.gym_family.profile_env`), by exact kNN.
+    :func:`~latent_envs.gym_family.profile_env`), by exact kNN. ``device`` is where the
+    policies' actions are computed; the kNN runs on the CPU.
     """
     check_recipe(n, keep, k)
+    device = resolve_device(device)
     fam = policy_family(family, size)
     if states is None:
         if isinstance(family, GymFamily):
@@ -138,7 +142,7 @@ def generate_dataset(
     block = 2048
     for s in range(0, n, block):  # regenerate block by block: weights never all in memory
         idx = np.arange(s, min(s + block, n))
-        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states)
+        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states, device=device)
     timings["generate"] = time.perf_counter() - start
     start = time.perf_counter()
     scores = novelty(signatures, k, seed=seed, progress=progress).astype(np.float32)

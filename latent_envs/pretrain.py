@@ -30,6 +30,7 @@ from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpo
 from .catalogue import FAMILY_NAMES
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
+from .device import Device, resolve_device
 from .gym_family import POLICY_SIZES, GymFamily, profile_env
 from .policies import policy_family
 
@@ -53,6 +54,7 @@ def pretrain(
     progress: bool | None = None,
     *,
     env: str | None = None,
+    device: Device = "cpu",
 ) -> Decoder:
     """Run (or resume) the pipeline for a catalogue ``family``, or for any Gymnasium ``env``
     id, and policy ``size``; return the final decoder, also saved in ``out``.
@@ -60,8 +62,10 @@ def pretrain(
     An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.gym_family.profile_env`:
     its standardisation box, its probe states), into ``out/env.json`` and ``out/probes.npy``;
     its one task is the env's own reward. ``config`` holds the training settings other than
-    ``latent_dim`` and ``seed``, which always come from the arguments of the same name. A
-    catalogue family's name as ``env`` is the deprecated spelling of ``family``.
+    ``latent_dim`` and ``seed``, which always come from the arguments of the same name. ``device``
+    is where the dataset's policy forward and the training run (see :mod:`latent_envs.device`);
+    checkpoints hold CPU tensors, so a run resumes on any device. A catalogue family's name as
+    ``env`` is the deprecated spelling of ``family``.
     """
     if env is not None and family is not None:
         raise TypeError("pretrain() takes a family or an env, not both")
@@ -79,6 +83,7 @@ def pretrain(
     elif size not in POLICY_SIZES:
         raise ValueError(f"unknown policy size {size!r}; known: {', '.join(POLICY_SIZES)}")
     check_recipe(n, keep, k)
+    device = resolve_device(device)
     with run_lock(out):
         if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
             raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
@@ -87,12 +92,13 @@ def pretrain(
         if env is not None:
             family, states = env_profile(out, env, size, seed, progress)
         config = resolve_config(config, family)
-        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress, states)
+        dataset = _dataset(out / "dataset.npz", family, size, n, seed, keep, k, progress, states, device)
         if finished_run(out, config.epochs) is not None:
             read_checkpoint(out / CHECKPOINT, config, dataset)  # a ValueError if of other settings
             return Decoder.load(out)
         start = time.perf_counter()
-        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress, states=states)
+        result = train_autoencoder(dataset, config, checkpoint=out / CHECKPOINT, progress=progress, states=states,
+                                   device=device)
         timings = {**dataset.timings, "train_this_run": time.perf_counter() - start}
         final = _decoder(result, dataset, result.model.state_dict(), timings)
         final.save(out)
@@ -147,7 +153,7 @@ def env_profile(out: Path, env_id: str, size: str, seed: int, progress: bool | N
 
 
 def _dataset(path: Path, family: str | GymFamily, size: str, n: int, seed: int, keep: float, k: int,
-             progress: bool | None, states: np.ndarray | None) -> PolicyDataset:
+             progress: bool | None, states: np.ndarray | None, device: torch.device) -> PolicyDataset:
     """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
     if path.exists():
         dataset = PolicyDataset.load(path)
@@ -159,7 +165,8 @@ def _dataset(path: Path, family: str | GymFamily, size: str, n: int, seed: int, 
 
             raise ValueError(f"{path} holds a dataset {show(found)}, not {show(wanted)}; use another --out")
         return dataset
-    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress, states=states)
+    dataset = generate_dataset(family, size, n, seed, keep=keep, k=k, progress=progress, states=states,
+                               device=device)
     dataset.save(path)
     return dataset
 
