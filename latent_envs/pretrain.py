@@ -145,7 +145,7 @@ def env_profile(out: Path, env_id: str, size: str, seed: int, progress: bool | N
 
     def write_probes(tmp: str) -> None:
         with open(tmp, "wb") as f:
-            np.save(f, states, allow_pickle=False)
+            np.save(f, states)  # float32: no pickle
 
     atomic_write(probes_file, write_probes)
     atomic_write(family_file, lambda tmp: Path(tmp).write_text(json.dumps(family.to_json(), indent=2) + "\n"))

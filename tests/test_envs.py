@@ -14,8 +14,8 @@ ALL_TASKS = latent_envs.list_tasks()
 FAMILIES = latent_envs.FAMILY_NAMES
 
 
-def test_sixteen_tasks_are_registered_and_listed():
-    assert len(ALL_TASKS) == 16
+def test_every_catalogue_task_is_registered_and_listed():
+    assert len(ALL_TASKS) == 21
     assert all(t.startswith("latent_envs/") and t in gym.registry for t in ALL_TASKS)
     assert latent_envs.list_tasks("reacher") == [
         "latent_envs/ReacherSpeed-v0", "latent_envs/ReacherClockwise-v0",
