@@ -85,7 +85,7 @@ from gymnasium.vector.utils import batch_space
 from .catalogue import find_task, load_family
 from .decoder import Decoder, list_pretrained, load_decoder
 from .device import Device, resolve_device
-from .engine import evaluate
+from .engine import Evaluation, evaluate
 from .envs import Task
 from .gym_family import GymFamily, adapt
 
@@ -146,6 +146,10 @@ class _LatentProblem:
             if t.terminates_when == task.spec.terminates_when]
         #: the id the reward is reported under: the task's, else the env's
         self.own_id = task.spec.id if task is not None else env_name
+        #: the ids one batched rollout of :meth:`evaluate` scores (None: the env is no catalogue task,
+        #: nor the env of a decoder made for any env, so only a loop over it can score a code)
+        self.task_ids: list[str] | None = [t.spec.id for t in self.tasks] or (
+            [env_name] if isinstance(decoder.family.spec, GymFamily) else None)
         self.low, self.high = (b.astype(np.float32) for b in self.decoder.latent_box())
         k = self.decoder.latent_dim
         self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
@@ -158,6 +162,17 @@ class _LatentProblem:
         self.__dict__.update(state)
         if self.bundled:
             self.decoder = load_decoder(self.bundled)
+
+    def evaluate(self, codes: np.ndarray, seeds: np.ndarray, episodes: int | None = None,
+                 device: Device = "cpu") -> Evaluation:
+        """The one path that scores latent codes: decode ``(n, k)`` codes and run policy ``i``'s
+        ``episodes`` (default: the problem's) from ``reset(seed=seeds[i] + j)``, all in one batched
+        rollout of :func:`latent_envs.evaluate`."""
+        if self.task_ids is None:
+            raise ValueError(f"{self.own_id} is not a catalogue task: only a loop over the env scores codes")
+        return evaluate(self.task_ids, self.decoder.decode(codes, device), policy=self.decoder.family,
+                        episodes=episodes or self.episodes, seed=np.asarray(seeds, dtype=np.int64), progress=False,
+                        device=device)
 
     def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Latent codes ``batch + (k,)`` and whether each was clipped, from actions (of any
@@ -199,7 +214,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
         loaded, bundled = _decoder(decoder)
-        if isinstance(env, str):
+        own_env = isinstance(env, str)
+        if own_env:
             env = gym.make(env, render_mode="rgb_array") if render_mode else gym.make(env)
         elif render_mode and env.render_mode != "rgb_array":
             raise ValueError(f"to render, the task env must be made with render_mode='rgb_array', not "
@@ -213,6 +229,9 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
                                        normalize_action, self.env.observation_space, self.env.action_space,
                                        self.env.spec.id if self.env.spec else repr(self.env))
+        # An env it made itself and does not render is scored by the batched engine, as the vector
+        # form scores it; a given env (its wrappers count) or a rendering one by a loop over it.
+        self._batched = own_env and render_mode is None and self._problem.task_ids is not None
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
         self.action_space = self._problem.action_space
@@ -243,7 +262,12 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         code, clipped = self._problem.codes(action, ())
         seed = _next_seed(self._pending_seed, self.np_random, self.episodes)
         self._pending_seed = None
-        own, lengths, returns = self._play(code, seed)
+        if self._batched:
+            result = self._problem.evaluate(code[None], np.array([seed]))
+            own, lengths = result.returns[self._problem.own_id][0], result.lengths[self._problem.own_id][0]
+            returns = {t: result.returns[t][0] for t in result.tasks}
+        else:
+            own, lengths, returns = self._play(code, seed)
         info = {
             "latent_code": code,
             "clipped": bool(clipped),
@@ -347,8 +371,6 @@ class LatentVectorEnv(VectorEnv):
             single = family.make_env()
         self._problem = _LatentProblem(task, loaded, bundled, episodes, normalize_action, single.observation_space,
                                        single.action_space, env_id)
-        #: the ids one batched rollout scores
-        self._task_ids = [t.spec.id for t in self._problem.tasks] or [env_id]
         self.metadata = {**self.metadata, "render_fps": single.metadata.get("render_fps", 30)}
         single.close()
         self.render_mode = render_mode
@@ -378,6 +400,12 @@ class LatentVectorEnv(VectorEnv):
         """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
         return self._problem.codes(action)[0]
 
+    def evaluate_codes(self, codes: np.ndarray, seeds: np.ndarray, episodes: int | None = None) -> Evaluation:
+        """Returns of ``(n, k)`` latent codes (not actions: see :meth:`latent_code`), policy ``i``'s
+        episode ``j`` from ``reset(seed=seeds[i] + j)``, ``episodes`` each (default: the env's):
+        the rollout a step runs, without the step's seeding."""
+        return self._problem.evaluate(codes, seeds, episodes, self.device)
+
     def reset(
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict]:
@@ -404,15 +432,7 @@ class LatentVectorEnv(VectorEnv):
             dtype=np.int64,
         )
         self._pending = [None] * self.num_envs
-        result = evaluate(
-            self._task_ids,
-            self.decoder.decode(codes, self.device),
-            policy=self.decoder.family,
-            episodes=self.episodes,
-            seed=seeds,
-            progress=False,
-            device=self.device,
-        )
+        result = problem.evaluate(codes, seeds, device=self.device)
         own = result.returns[problem.own_id]
         lengths = result.lengths[problem.own_id]
         obs = np.zeros((self.num_envs, 1), dtype=np.float32)

@@ -42,7 +42,6 @@ from ._io import atomic_write, run_lock, writable_folder
 from .catalogue import find_task, parse_task_id
 from .decoder import load_decoder
 from .device import Device, resolve_device
-from .engine import evaluate
 from .envs import LATENT_ID
 from .gym_family import GymFamily
 from .latent_env import LatentActionEnv, LatentVectorEnv
@@ -161,10 +160,7 @@ def optimize(
     used = 0
 
     def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
-        params = dec.decode(envs.latent_code(action)[None], device)
-        result = evaluate(task_id, params, policy=dec.family, episodes=episodes, seed=seed_, progress=False,
-                          device=device)
-        return result.returns[task_id][0]
+        return envs.evaluate_codes(envs.latent_code(action)[None], np.array([seed_]), episodes).returns[task_id][0]
 
     def record(rewards: np.ndarray, steps: int, solution: np.ndarray) -> None:
         nonlocal used

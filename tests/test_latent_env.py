@@ -193,3 +193,20 @@ def test_vector_env_clips_and_reports_per_env():
     np.testing.assert_allclose(info["latent_code"][1], envs.latent_code(np.array([1.0, 0.0])), rtol=0)
     with pytest.raises(ValueError, match="NaN or inf"):
         envs.step(np.array([[0.0, np.inf], [0.0, 0.0]]))
+
+
+@pytest.mark.parametrize("task_id", ["latent_envs/MountainCarSpeed-v0", "latent_envs/HopperJump-v0",
+                                     "latent_envs/PointMazeFar-v0"])
+def test_the_batched_engine_and_a_loop_over_a_given_env_score_a_code_alike(task_id):
+    """An id is scored by the engine (the vector form's path), a given env by a loop over it."""
+    decoder = gym.spec(latent_envs.find_task(task_id).latent_env_id).kwargs["decoder"]
+    batched = LatentActionEnv(task_id, decoder, episodes=2)
+    looped = LatentActionEnv(gym.make(task_id), decoder, episodes=2)
+    assert batched._batched and not looped._batched
+    action = np.linspace(-0.6, 0.6, batched.action_space.shape[0], dtype=np.float32)
+    for seed in (5, 6):
+        batched.reset(seed=seed)
+        looped.reset(seed=seed)
+        (_, r1, _, _, i1), (_, r2, _, _, i2) = batched.step(action), looped.step(action)
+        assert r1 == r2 and i1["task_returns"] == i2["task_returns"]
+        np.testing.assert_array_equal(i1["episode_lengths"], i2["episode_lengths"])
