@@ -159,6 +159,7 @@ def _optimize(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         video=args.video,
         device=args.device,
+        warm_start=args.warm_start,
     )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
     print(
@@ -309,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>); refused if it "
                      "holds another run, unless --overwrite")
     opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
+    opt.add_argument("--warm-start", type=int, default=0, metavar="N",
+                     help="score N uniform codes in one rollout first and start pgpe/cma at the best (counted in "
+                     "the env steps; default 0: start at the box's centre)")
     opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     _device_option(opt, "the decoding, the policy forward and SB3's networks run")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -96,6 +96,7 @@ def optimize(
     overwrite: bool = False,
     video: str | os.PathLike | None = None,
     device: Device = "cpu",
+    warm_start: int = 0,
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -115,6 +116,10 @@ def optimize(
         video: a ``.gif`` (or ``.mp4``, with imageio-ffmpeg) path for the solution's episode.
         device: where the codes are decoded, the rollouts' policy forward runs and SB3's networks
             train (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
+        warm_start: before the search, this many codes drawn uniformly from the action space
+            (seeded by ``seed``) are scored in one batched rollout, and the best is where PGPE
+            and CMA-ES start (else at the box's centre); their env steps count in the budget,
+            as generation 0 of the curve.
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
@@ -142,13 +147,16 @@ def optimize(
     planned = settings.pop("generations")
     generations = planned if generations is None else generations
     for label, value, low in (("generations", generations, 1), ("final_episodes", final_episodes, 1),
-                              ("curve_episodes", curve_episodes, 0)):
+                              ("curve_episodes", curve_episodes, 0), ("warm_start", warm_start, 0)):
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
+    if warm_start and algo not in ("pgpe", "cma"):
+        raise ValueError(f"warm_start needs a search with a starting point (pgpe, cma), not {algo}")
     if video is not None:
         _check_video(Path(video), task_id, make_env)
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], device=device, **kwargs).unwrapped
-    seed_limit = EVAL_SEED - envs.num_envs * envs.episodes  # the search's episode seeds stay below EVAL_SEED
+    # the search's and the warm start's episode seeds stay below EVAL_SEED
+    seed_limit = EVAL_SEED - (envs.num_envs + warm_start) * envs.episodes
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
         raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
     seed = int(seed)
@@ -168,7 +176,7 @@ def optimize(
         g = len(curve)
         first = EVAL_SEED + final_episodes + g * curve_episodes  # after the final evaluation's seeds
         current = float(score(solution, curve_episodes, first).mean()) if curve_episodes else float("nan")
-        curve.append({"generation": g + 1, "env_steps": used, "best": float(np.max(rewards)),
+        curve.append({"generation": g + (0 if warm_start else 1), "env_steps": used, "best": float(np.max(rewards)),
                       "mean": float(np.mean(rewards)), "solution_return": current})
         _write_curve(out / "curve.csv", curve)
         bar.update()
@@ -183,8 +191,9 @@ def optimize(
         bar = tqdm(total=generations, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         try:
+            start_at = _warm_start(envs, warm_start, seed, record) if warm_start else None
             runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-            solution = runner(algo, envs, settings, generations, seed, record)
+            solution = runner(algo, envs, settings, generations, seed, record, start_at)
         finally:
             bar.close()
         final = score(solution, final_episodes, EVAL_SEED)
@@ -207,8 +216,22 @@ def _steps(info: dict[str, Any]) -> int:
     return int(info["final_info"]["episode_lengths"].sum())
 
 
-def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
-    es = PGPE(np.zeros(envs.single_action_space.shape), **settings, generations=generations, seed=seed)
+def _warm_start(envs: LatentVectorEnv, n: int, seed: int, record: Record) -> np.ndarray:
+    """The best of ``n`` uniform actions (codes), scored in one rollout from seeds after the search's first."""
+    space = envs.single_action_space
+    actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
+    first = seed + envs.num_envs * envs.episodes
+    result = envs.evaluate_codes(envs.latent_code(actions), first + envs.episodes * np.arange(n))
+    rewards = result.returns[envs.task_id].mean(axis=1)
+    best = actions[int(np.argmax(rewards))]
+    record(rewards, int(result.lengths[envs.task_id].sum()), best)
+    return best
+
+
+def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+          start_at: np.ndarray | None) -> np.ndarray:
+    center = np.zeros(envs.single_action_space.shape) if start_at is None else start_at.astype(np.float64)
+    es = PGPE(center, **settings, generations=generations, seed=seed)
     envs.reset(seed=seed)
     for _ in range(generations):
         _, rewards, _, _, info = envs.step(es.ask())
@@ -217,11 +240,12 @@ def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, se
     return es.center
 
 
-def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
+def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+         start_at: np.ndarray | None) -> np.ndarray:
     cma = _require("cma", "cma")
     space = envs.single_action_space
     es = cma.CMAEvolutionStrategy(
-        np.zeros(space.shape),
+        np.zeros(space.shape) if start_at is None else start_at.astype(np.float64),
         settings["std_init"],
         {
             "popsize": envs.num_envs,
@@ -239,7 +263,8 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     return np.asarray(es.result.xfavorite)
 
 
-def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record) -> np.ndarray:
+def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+         start_at: np.ndarray | None) -> np.ndarray:
     sb3 = _require("stable_baselines3", "stable-baselines3")
     from stable_baselines3.common.callbacks import BaseCallback
 

@@ -1,6 +1,7 @@
 import csv
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -102,6 +103,27 @@ def test_optimize_is_deterministic_for_a_seed(tmp_path):
     b = optimize(generations=3, seed=4, out=tmp_path / "b", final_episodes=2, curve_episodes=1)
     np.testing.assert_array_equal(a.latent_code, b.latent_code)
     assert a.curve == b.curve
+
+
+@pytest.mark.parametrize("algo", ["pgpe", "cma"])
+def test_a_warm_start_scores_random_codes_first_and_starts_at_the_best(tmp_path, algo, monkeypatch):
+    import latent_envs.optimize as module
+
+    starts = []
+    runner = getattr(module, f"_{algo}")
+    monkeypatch.setattr(module, f"_{algo}", lambda *a: starts.append(a[-1]) or runner(*a))
+    result = optimize(algo=algo, generations=2, seed=3, out=tmp_path / algo, final_episodes=2, warm_start=12)
+    warm, *search = result.curve
+    assert [row["generation"] for row in result.curve] == [0, 1, 2]
+    assert warm["env_steps"] > 0 and result.env_steps == search[-1]["env_steps"]
+    # the 12 codes: uniform in the action space, seeded by the search's seed, scored after its first episodes
+    draws = np.random.default_rng([3, 12]).uniform(-1, 1, (12, 2)).astype(np.float32)
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=4).unwrapped
+    scores = envs.evaluate_codes(envs.latent_code(draws), 3 + 4 + np.arange(12)).returns["MountainCarStandard-v0"]
+    np.testing.assert_array_equal(starts[0], draws[int(np.argmax(scores[:, 0]))])
+    assert warm["best"] == scores.max()
+    with pytest.raises(ValueError, match="warm_start needs a search with a starting point"):
+        optimize(algo="sac", generations=1, out=tmp_path / "sac", warm_start=4)
 
 
 def centre_return(task, episodes):
