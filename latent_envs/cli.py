@@ -37,10 +37,19 @@ def _random(args: argparse.Namespace) -> int:
     tasks = list_tasks(args.family) if args.task is None else args.task
     print(f"{args.n} random {args.size} policies ({family.num_params} parameters, U[-1, 1)) "
           f"of seed {args.seed} on {args.family}, {args.episodes} episode(s) each")
-    policies = family.init(args.seed, range(args.n))
     start = time.perf_counter()
-    result = evaluate(tasks, policies, policy=family, episodes=args.episodes, seed=args.seed,
-                      progress=not args.quiet, device=device)
+    if args.ray or args.address:
+        from .distributed import PolicyRecipe, evaluate_sharded
+
+        if device.type != "cpu":
+            raise ValueError("--ray evaluates on the Ray workers' CPUs: leave out --device")
+        result = evaluate_sharded(tasks, PolicyRecipe(args.family, args.size, args.seed, range(args.n)),
+                                  episodes=args.episodes, seed=args.seed, address=args.address,
+                                  progress=not args.quiet)
+    else:
+        policies = family.init(args.seed, range(args.n))
+        result = evaluate(tasks, policies, policy=family, episodes=args.episodes, seed=args.seed,
+                          progress=not args.quiet, device=device)
     elapsed = time.perf_counter() - start
     print(result.summary())
     # an episode runs until every task has ended: its simulated length is the longest of them
@@ -158,6 +167,24 @@ def _optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grid(args: argparse.Namespace) -> int:
+    from .distributed import grid, parse_seeds, run_grid
+
+    _check_counts(args, generations=1, final_episodes=1, num_cpus=1)
+    runs = grid(args.tasks, args.algorithms, parse_seeds(args.seeds), decoder=args.decoder,
+                generations=args.generations, final_episodes=args.final_episodes)
+    outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
+                        progress=not args.quiet)
+    print(f"{'run':<48}{'status':>10}{'final return':>14}")
+    for o in outcomes:
+        score = f"{o.summary['final_return_mean']:.2f}" if o.summary else "-"
+        print(f"{o.folder.name:<48}{o.status:>10}{score:>14}" + (f"  {o.error}" if o.error else ""))
+    failed = sum(o.status == "failed" for o in outcomes)
+    print(f"{len(outcomes)} runs in {args.out}/: {sum(o.status == 'skipped' for o in outcomes)} finished before, "
+          f"{sum(o.status == 'finished' for o in outcomes)} now, {failed} failed")
+    return 1 if failed else 0
+
+
 def _tasks(args: argparse.Namespace) -> int:
     print(f"{'task id':<36} {'latent twin (action: a latent code)':<44} description")
     for name in FAMILY_NAMES:
@@ -210,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
     random.add_argument("--task", nargs="+", help="task ids (default: every task of the family)")
     random.add_argument("--device", default="cpu",
                         help="where the policy forward runs: cpu (default), cuda, cuda:N or auto (CUDA if present)")
+    random.add_argument("--ray", action="store_true", help="shard the policies over Ray workers (a local Ray, "
+                        "or --address's cluster; the ray extra)")
+    random.add_argument("--address", help="the Ray cluster of --ray (e.g. auto, or HOST:PORT)")
     random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.set_defaults(run=_random)
 
@@ -284,6 +314,26 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
     opt.set_defaults(run=_optimize)
+
+    grd = sub.add_parser(
+        "grid",
+        help="optimize runs of tasks x algorithms x seeds on Ray, resumable",
+        description="Run latent-envs optimize for every task, algorithm and seed, one Ray task each (a local "
+        "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<algo>-seed<seed> of "
+        "--out. Run again, it skips the finished runs and starts the unfinished ones afresh.",
+    )
+    grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins)")
+    grd.add_argument("--algorithms", nargs="+", choices=ALGOS, default=["pgpe"], help="search algorithms")
+    grd.add_argument("--seeds", nargs="+", default=["0"], help="seeds and ranges, e.g. 0-9 12 (default 0)")
+    grd.add_argument("--decoder", help="bundled decoder name or path (default: each task's bundled decoder)")
+    grd.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
+    grd.add_argument("--final-episodes", type=int, default=100, help="episodes of each final evaluation")
+    grd.add_argument("--out", required=True, help="the grid's folder, one subfolder per run")
+    grd.add_argument("--overwrite", action="store_true", help="replace folders that hold other runs")
+    grd.add_argument("--address", help="an existing Ray cluster (e.g. auto, or HOST:PORT); default a local Ray")
+    grd.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
+    grd.add_argument("--quiet", action="store_true", help="no progress bar")
+    grd.set_defaults(run=_grid)
 
     tasks = sub.add_parser("tasks", help="list the registered task ids and their latent twins")
     tasks.set_defaults(run=_tasks)

@@ -29,7 +29,7 @@ def test_console_script_help_lists_the_commands():
         [sys.executable, "-m", "latent_envs.cli", "--help"], capture_output=True, text=True, check=True
     ).stdout
     listed = out.split("{", 1)[1].split("}", 1)[0].split(",")
-    assert listed == ["random", "pretrain", "evaluate", "optimize", "tasks"]
+    assert listed == ["random", "pretrain", "evaluate", "optimize", "grid", "tasks"]
     for command in listed:  # each with its own help line
         assert any(line.split()[:1] == [command] and len(line.split()) > 1 for line in out.splitlines()), command
 
