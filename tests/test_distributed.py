@@ -1,0 +1,183 @@
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import latent_envs
+from latent_envs.cli import main
+
+ray = pytest.importorskip("ray")
+
+from latent_envs.distributed import (  # noqa: E402
+    RUN_SPEC,
+    GridRun,
+    PolicyRecipe,
+    evaluate_sharded,
+    generate_dataset_sharded,
+    grid,
+    parse_seeds,
+    run_grid,
+)
+from latent_envs.optimize import OUTPUTS  # noqa: E402
+
+MC = latent_envs.list_tasks("mountaincar")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False)
+    yield
+    ray.shutdown()
+
+
+def assert_same(got, want):
+    assert got.tasks == want.tasks and got.episodes == want.episodes
+    assert np.array_equal(got.seed, want.seed)
+    for task in want.tasks:
+        assert got.returns[task].dtype == want.returns[task].dtype
+        assert np.array_equal(got.returns[task], want.returns[task]), task
+        assert np.array_equal(got.lengths[task], want.lengths[task]), task
+
+
+@pytest.mark.parametrize("size, n", [("small", 400), ("medium", 200)])
+def test_sharded_evaluate_equals_the_engine_bit_for_bit(size, n):
+    recipe = PolicyRecipe("mountaincar", size, 3, range(n))
+    want = latent_envs.evaluate(MC, recipe.params(), episodes=2, seed=5, progress=False)
+    assert_same(evaluate_sharded(MC, recipe, episodes=2, seed=5, shards=2, progress=False), want)
+    assert_same(evaluate_sharded(MC, recipe.params(), episodes=2, seed=5, shards=3, progress=False), want)
+
+
+def test_sharded_evaluate_of_a_mujoco_family_and_per_policy_seeds():
+    recipe = PolicyRecipe("reacher", "medium", 1, [4, 9, 2, 7, 0])
+    seeds = np.array([10, 3, 50, 7, 0])
+    want = latent_envs.evaluate("ReacherSpeed-v0", recipe.params(), episodes=2, seed=seeds, progress=False)
+    assert_same(evaluate_sharded("ReacherSpeed-v0", recipe, episodes=2, seed=seeds, shards=2, progress=False), want)
+
+
+def test_sharded_evaluate_of_a_dataset_and_clear_errors():
+    dataset = latent_envs.generate_dataset("mountaincar", "small", n=40, seed=2, progress=False)
+    want = latent_envs.evaluate(MC, dataset.params(), progress=False)
+    assert_same(evaluate_sharded(MC, dataset, progress=False), want)
+    bad = dataset.params()
+    bad[7, 3] = np.nan
+    with pytest.raises(ValueError, match="row 7"):
+        evaluate_sharded(MC, bad, progress=False)
+    with pytest.raises(ValueError, match="policies are of mountaincar, the tasks of reacher"):
+        evaluate_sharded("ReacherSpeed-v0", dataset, progress=False)
+    with pytest.raises(ValueError, match="non-negative integers"):
+        PolicyRecipe("mountaincar", "small", 0, [-1])
+
+
+def test_sharded_dataset_equals_generate_dataset():
+    want = latent_envs.generate_dataset("mountaincar", "small", n=4500, seed=1, progress=False)
+    got = generate_dataset_sharded("mountaincar", "small", n=4500, seed=1, shards=2, progress=False)
+    assert (got.family, got.size, got.seed, got.n, got.keep, got.k) == (want.family, want.size, 1, 4500, 0.9, 15)
+    assert np.array_equal(got.indices, want.indices) and np.array_equal(got.novelty, want.novelty)
+
+
+def test_random_command_on_ray(capsys):
+    assert main(["random", "--family", "mountaincar", "--size", "small", "--n", "50", "--ray", "--quiet"]) == 0
+    assert "MountainCarHeight-v0" in capsys.readouterr().out
+
+
+def test_parse_seeds():
+    assert parse_seeds(["0-3", "7", "2"]) == [0, 1, 2, 3, 7]
+    for wrong in ("a", "3-1", "-2", "1-"):
+        with pytest.raises(ValueError, match="ranges like 0-9"):
+            parse_seeds([wrong])
+
+
+def mtimes(folder: Path) -> dict[str, float]:
+    return {str(f.relative_to(folder)): f.stat().st_mtime_ns for f in sorted(folder.rglob("*")) if f.is_file()}
+
+
+TINY = {"generations": 2, "final_episodes": 2, "curve_episodes": 0}
+
+
+def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
+    out = tmp_path / "grid"
+    args = ["grid", "--tasks", "MountainCarStandard-v0", "latent_envs/LatentMountainCarLeft-v0", "--seeds", "0-1",
+            "--generations", "2", "--final-episodes", "2", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    assert "4 runs in" in capsys.readouterr().out.splitlines()[-1]
+    runs = grid(["MountainCarStandard-v0", "MountainCarLeft-v0"], ["pgpe"], [0, 1], generations=2, final_episodes=2)
+    names = sorted(r.name for r in runs)
+    assert sorted(p.name for p in out.iterdir()) == names
+    for name in names:
+        assert all((out / name / f).is_file() for f in (*OUTPUTS, RUN_SPEC))
+    before = mtimes(out)
+    outcomes = run_grid(runs, out, progress=False)
+    assert [o.status for o in outcomes] == ["skipped"] * 4 and mtimes(out) == before
+    assert outcomes[0].summary["env_id"] == "latent_envs/LatentMountainCarStandard-v0"
+    # a run without all its outputs (as if killed) runs again, alone
+    (out / "MountainCarLeft-pgpe-seed1" / "curve.png").unlink()
+    outcomes = run_grid(runs, out, progress=False)
+    assert {o.folder.name: o.status for o in outcomes} == {
+        "MountainCarStandard-pgpe-seed0": "skipped", "MountainCarStandard-pgpe-seed1": "skipped",
+        "MountainCarLeft-pgpe-seed0": "skipped", "MountainCarLeft-pgpe-seed1": "finished"}
+    after = mtimes(out)
+    assert {k for k in after if after[k] != before.get(k)} <= {
+        f"MountainCarLeft-pgpe-seed1/{f}" for f in (*OUTPUTS, RUN_SPEC, ".latent-envs.lock")}
+    # other settings in the same folder: refused before anything runs
+    with pytest.raises(ValueError, match="holds another run"):
+        run_grid(grid(["MountainCarLeft-v0"], seeds=[0], generations=3, final_episodes=2), out)
+
+
+def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
+    runs = [GridRun("MountainCarStandard-v0", decoder="no-such-decoder", **TINY),
+            GridRun("MountainCarSpeed-v0", **TINY)]
+    first, second = run_grid(runs, tmp_path, progress=False)
+    assert first.status == "failed" and "no-such-decoder" in first.error
+    assert second.status == "finished" and second.summary["final_episodes"] == 2
+
+
+KILLED_GRID = """
+import sys
+from latent_envs.distributed import grid, run_grid
+runs = grid(["MountainCarStandard-v0"], seeds=[0, 1, 2], generations=2, final_episodes=2, curve_episodes=0)
+run_grid(runs, sys.argv[1], num_cpus=1, progress=False)  # one CPU: one run after the other
+"""
+
+
+def kill_session(sid: int) -> None:
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            session = int(stat.read_text().rsplit(")", 1)[1].split()[3])
+        except (OSError, IndexError, ValueError):
+            continue
+        if session == sid:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(stat.parent.name), signal.SIGKILL)
+
+
+def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
+    out = tmp_path / "grid"
+    runs = grid(["MountainCarStandard-v0"], seeds=[0, 1, 2], **TINY)
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_GRID, str(out)], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def finished() -> set[str]:
+        return {r.name for r in runs if all((out / r.name / f).exists() for f in OUTPUTS)}
+
+    try:
+        deadline = time.monotonic() + 40
+        while not finished():
+            assert proc.poll() is None and time.monotonic() < deadline, "the grid ended or stalled before the kill"
+            time.sleep(0.02)
+    finally:
+        kill_session(proc.pid)  # the driver, its local Ray and its workers (in process groups of their own)
+        proc.wait()
+    done = finished()
+    assert 0 < len(done) < len(runs)
+    before = {name: mtimes(out / name) for name in done}
+    outcomes = run_grid(runs, out, progress=False)
+    assert {o.folder.name: o.status for o in outcomes} == {
+        r.name: "skipped" if r.name in done else "finished" for r in runs}
+    assert {name: mtimes(out / name) for name in done} == before
+    assert finished() == {r.name for r in runs}
