@@ -299,6 +299,11 @@ class GridRun:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "env_id", _latent_id(self.env_id)[0])  # one spelling: the latent id
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
 
     @property
     def name(self) -> str:
@@ -360,16 +365,11 @@ def run_grid(
     another run's settings or outputs is refused before anything runs, unless ``overwrite``.
     A run that fails is reported as such; the others go on. Ray starts only if a run is left.
     """
-    out = writable_folder(out, "the grid folder").resolve()
-    for run in runs:
-        if run.algo not in ALGOS:
-            raise ValueError(f"unknown algorithm {run.algo!r}; known: {', '.join(ALGOS)}")
-        if not isinstance(run.seed, (int, np.integer)) or isinstance(run.seed, bool) or run.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {run.seed!r}")
     names = [run.name for run in runs]
     if len(set(names)) < len(names):
         twice = sorted({name for name in names if names.count(name) > 1})
         raise ValueError(f"runs with the same folder name: {', '.join(twice)}")
+    out = writable_folder(out, "the grid folder").resolve()
     folders = [out / name for name in names]
     finished = [_finished(folder, run, overwrite) for folder, run in zip(folders, runs, strict=True)]
     outcomes: list[RunOutcome | None] = [

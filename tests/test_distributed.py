@@ -53,11 +53,13 @@ def test_sharded_evaluate_equals_the_engine_bit_for_bit(size, n):
     assert_same(evaluate_sharded(MC, recipe.params(), episodes=2, seed=5, shards=3, progress=False), want)
 
 
-def test_sharded_evaluate_of_a_mujoco_family_and_per_policy_seeds():
-    recipe = PolicyRecipe("reacher", "medium", 1, [4, 9, 2, 7, 0])
+@pytest.mark.parametrize("family", ["reacher", "hopper"])
+def test_sharded_evaluate_of_a_mujoco_family_and_per_policy_seeds(family):
+    tasks = latent_envs.list_tasks(family)
+    recipe = PolicyRecipe(family, "medium", 1, [4, 9, 2, 7, 0])
     seeds = np.array([10, 3, 50, 7, 0])
-    want = latent_envs.evaluate("ReacherSpeed-v0", recipe.params(), episodes=2, seed=seeds, progress=False)
-    assert_same(evaluate_sharded("ReacherSpeed-v0", recipe, episodes=2, seed=seeds, shards=2, progress=False), want)
+    want = latent_envs.evaluate(tasks, recipe.params(), episodes=2, seed=seeds, progress=False)
+    assert_same(evaluate_sharded(tasks, recipe, episodes=2, seed=seeds, shards=2, progress=False), want)
 
 
 def test_sharded_evaluate_of_a_dataset_and_clear_errors():
@@ -129,6 +131,17 @@ def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
         run_grid(grid(["MountainCarLeft-v0"], seeds=[0], generations=3, final_episodes=2), out)
 
 
+def test_grid_runs_are_checked_before_anything_runs(tmp_path):
+    with pytest.raises(ValueError, match="unknown algorithm 'adam'"):
+        grid(["MountainCarStandard-v0"], ["adam"])
+    with pytest.raises(ValueError, match="unknown latent task"):
+        GridRun("NoSuchTask-v0")
+    with pytest.raises(ValueError, match="same folder name: MountainCarStandard-pgpe-seed0"):
+        run_grid([GridRun("MountainCarStandard-v0"), GridRun("latent_envs/LatentMountainCarStandard-v0")],
+                 tmp_path / "grid")
+    assert not (tmp_path / "grid").exists()
+
+
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
     runs = [GridRun("MountainCarStandard-v0", decoder="no-such-decoder", **TINY),
             GridRun("MountainCarSpeed-v0", **TINY)]
@@ -145,15 +158,28 @@ run_grid(runs, sys.argv[1], num_cpus=1, progress=False)  # one CPU: one run afte
 """
 
 
-def kill_session(sid: int) -> None:
+def session_members(sid: int) -> list[int]:
+    """The live (not zombie) processes of session ``sid``."""
+    members = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            session = int(stat.read_text().rsplit(")", 1)[1].split()[3])
-        except (OSError, IndexError, ValueError):
+            state, _, _, session = stat.read_text().rsplit(")", 1)[1].split()[:4]
+        except (OSError, ValueError):
             continue
-        if session == sid:
+        if int(session) == sid and state != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+def kill_session(sid: int) -> None:
+    """SIGKILL every process of session ``sid`` and wait until they are gone (their locks released)."""
+    deadline = time.monotonic() + 10
+    while members := session_members(sid):
+        assert time.monotonic() < deadline, f"processes {members} outlived SIGKILL"
+        for pid in members:
             with contextlib.suppress(ProcessLookupError):
-                os.kill(int(stat.parent.name), signal.SIGKILL)
+                os.kill(pid, signal.SIGKILL)
+        time.sleep(0.05)
 
 
 def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
@@ -178,6 +204,6 @@ def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
     before = {name: mtimes(out / name) for name in done}
     outcomes = run_grid(runs, out, progress=False)
     assert {o.folder.name: o.status for o in outcomes} == {
-        r.name: "skipped" if r.name in done else "finished" for r in runs}
+        r.name: "skipped" if r.name in done else "finished" for r in runs}, [o.error for o in outcomes]
     assert {name: mtimes(out / name) for name in done} == before
     assert finished() == {r.name for r in runs}
