@@ -18,6 +18,7 @@ from latent_envs.distributed import (  # noqa: E402
     RUN_SPEC,
     GridRun,
     PolicyRecipe,
+    connect,
     evaluate_sharded,
     generate_dataset_sharded,
     grid,
@@ -86,6 +87,12 @@ def test_sharded_dataset_equals_generate_dataset():
 def test_random_command_on_ray(capsys):
     assert main(["random", "--family", "mountaincar", "--size", "small", "--n", "50", "--ray", "--quiet"]) == 0
     assert "MountainCarHeight-v0" in capsys.readouterr().out
+
+
+def test_without_ray_the_error_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(ValueError, match=r"this needs Ray: pip install 'latent-envs\[ray\]'"):
+        connect()
 
 
 def test_parse_seeds():
