@@ -237,10 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
     random.add_argument("--task", nargs="+", help="task ids (default: every task of the family)")
     random.add_argument("--device", default="cpu",
                         help="where the policy forward runs: cpu (default), cuda, cuda:N or auto (CUDA if present)")
+    random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.add_argument("--ray", action="store_true", help="shard the policies over Ray workers (a local Ray, "
                         "or --address's cluster; the ray extra)")
     random.add_argument("--address", help="the Ray cluster of --ray (e.g. auto, or HOST:PORT)")
-    random.add_argument("--quiet", action="store_true", help="no progress bar")
     random.set_defaults(run=_random)
 
     pre = sub.add_parser(

@@ -114,19 +114,22 @@ def generate_dataset(
     between the policies' actions on the family's probe states (exact kNN).
     """
     check_recipe(n, keep, k)
+    fam = policy_family(family, size)
+    states = probe_states(family)
+    timings = {}
     start = time.perf_counter()
-    signatures = policy_signatures(policy_family(family, size), seed, 0, n)
-    return select_novel(family, size, seed, keep, k, signatures, {"generate": time.perf_counter() - start}, progress)
+    signatures = policy_signatures(fam, seed, 0, n, states)
+    timings["generate"] = time.perf_counter() - start
+    return select_novel(family, size, seed, keep, k, signatures, timings, progress)
 
 
 #: policies regenerated at a time by :func:`policy_signatures`
 SIGNATURE_BLOCK = 2048
 
 
-def policy_signatures(fam: MLPPolicyFamily, seed: int, start: int, stop: int) -> np.ndarray:
-    """``(stop - start, M * A)`` action signatures of policies ``start, ..., stop - 1`` of ``seed``
-    on the family's probe states, regenerated block by block (the weights never all in memory)."""
-    states = probe_states(fam.family)
+def policy_signatures(fam: MLPPolicyFamily, seed: int, start: int, stop: int, states: np.ndarray) -> np.ndarray:
+    """``(stop - start, M * A)`` action signatures on ``states`` of policies ``start, ..., stop - 1``
+    of ``seed``, regenerated block by block (the weights never all in memory)."""
     signatures = np.empty((stop - start, len(states) * fam.action_dim), dtype=np.float32)
     for s in range(start, stop, SIGNATURE_BLOCK):
         idx = np.arange(s, min(s + SIGNATURE_BLOCK, stop))
@@ -137,11 +140,11 @@ def policy_signatures(fam: MLPPolicyFamily, seed: int, start: int, stop: int) ->
 def select_novel(family: str, size: str, seed: int, keep: float, k: int, signatures: np.ndarray,
                  timings: dict[str, float], progress: bool | None = None) -> PolicyDataset:
     """The dataset of the ``n = len(signatures)`` policies of ``seed`` that keeps their most novel
-    fraction ``keep`` (``k`` neighbours); ``timings`` plus the novelty filter's seconds."""
+    fraction ``keep`` (``k`` neighbours); the novelty filter's seconds are added to ``timings``."""
     n = len(signatures)
     start = time.perf_counter()
     scores = novelty(signatures, k, seed=seed, progress=progress).astype(np.float32)
-    timings = {**timings, "novelty": time.perf_counter() - start}
+    timings["novelty"] = time.perf_counter() - start
     count = max(1, int(round(keep * n)))
     kept = np.sort(np.argsort(-scores, kind="stable")[:count])
     return PolicyDataset(family, size, seed, n, keep, k, kept.astype(np.int64), scores, timings)

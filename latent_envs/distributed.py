@@ -280,7 +280,7 @@ def generate_dataset_sharded(
 
 def _signature_shard(family: str, size: str, seed: int, start: int, stop: int) -> np.ndarray:
     torch.set_num_threads(1)
-    return policy_signatures(policy_family(family, size), seed, start, stop)
+    return policy_signatures(policy_family(family, size), seed, start, stop, probe_states(family))
 
 
 # -- experiment grids -------------------------------------------------------------------------
