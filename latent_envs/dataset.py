@@ -138,12 +138,31 @@ def generate_dataset(
         states = probe_states(family)
     timings = {}
     start = time.perf_counter()
-    signatures = np.empty((n, len(states) * fam.action_dim), dtype=np.float32)
-    block = 2048
-    for s in range(0, n, block):  # regenerate block by block: weights never all in memory
-        idx = np.arange(s, min(s + block, n))
-        signatures[idx] = action_signatures(fam, fam.init(seed, idx), states, device=device)
+    signatures = policy_signatures(fam, seed, 0, n, states, device)
     timings["generate"] = time.perf_counter() - start
+    return select_novel(family, size, seed, keep, k, signatures, timings, progress)
+
+
+#: policies regenerated at a time by :func:`policy_signatures`
+SIGNATURE_BLOCK = 2048
+
+
+def policy_signatures(fam: MLPPolicyFamily, seed: int, start: int, stop: int, states: np.ndarray,
+                      device: Device = "cpu") -> np.ndarray:
+    """``(stop - start, M * A)`` action signatures on ``states`` of policies ``start, ..., stop - 1``
+    of ``seed``, regenerated block by block (the weights never all in memory), computed on ``device``."""
+    signatures = np.empty((stop - start, len(states) * fam.action_dim), dtype=np.float32)
+    for s in range(start, stop, SIGNATURE_BLOCK):
+        idx = np.arange(s, min(s + SIGNATURE_BLOCK, stop))
+        signatures[idx - start] = action_signatures(fam, fam.init(seed, idx), states, device=device)
+    return signatures
+
+
+def select_novel(family: str | GymFamily, size: str, seed: int, keep: float, k: int, signatures: np.ndarray,
+                 timings: dict[str, float], progress: bool | None = None) -> PolicyDataset:
+    """The dataset of the ``n = len(signatures)`` policies of ``seed`` that keeps their most novel
+    fraction ``keep`` (``k`` neighbours); the novelty filter's seconds are added to ``timings``."""
+    n = len(signatures)
     start = time.perf_counter()
     scores = novelty(signatures, k, seed=seed, progress=progress).astype(np.float32)
     timings["novelty"] = time.perf_counter() - start
