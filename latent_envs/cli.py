@@ -184,9 +184,9 @@ def _optimize(args: argparse.Namespace) -> int:
 def _grid(args: argparse.Namespace) -> int:
     from .distributed import grid, parse_seeds, run_grid
 
-    _check_counts(args, generations=1, final_episodes=1, num_cpus=1)
+    _check_counts(args, generations=1, final_episodes=1, num_cpus=1, warm_start=0)
     runs = grid(args.tasks, args.algorithms, parse_seeds(args.seeds), decoder=args.decoder,
-                generations=args.generations, final_episodes=args.final_episodes)
+                generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start)
     outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
                         progress=not args.quiet)
     print(f"{'run':<48}{'status':>10}{'final return':>14}")
@@ -355,12 +355,14 @@ def build_parser() -> argparse.ArgumentParser:
         "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<algo>-seed<seed> of "
         "--out. Run again, it skips the finished runs and starts the unfinished ones afresh.",
     )
-    grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins)")
+    grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins), "
+                     "or Gymnasium ids of a --decoder made by pretrain --env")
     grd.add_argument("--algorithms", nargs="+", choices=ALGOS, default=["pgpe"], help="search algorithms")
     grd.add_argument("--seeds", nargs="+", default=["0"], help="seeds and ranges, e.g. 0-9 12 (default 0)")
     grd.add_argument("--decoder", help="bundled decoder name or path (default: each task's bundled decoder)")
     grd.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
     grd.add_argument("--final-episodes", type=int, default=100, help="episodes of each final evaluation")
+    grd.add_argument("--warm-start", type=int, default=0, metavar="N", help="as optimize --warm-start")
     grd.add_argument("--out", required=True, help="the grid's folder, one subfolder per run")
     grd.add_argument("--overwrite", action="store_true", help="replace folders that hold other runs")
     grd.add_argument("--address", help="an existing Ray cluster (e.g. auto, or HOST:PORT); default a local Ray")

@@ -38,6 +38,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ._io import atomic_write, writable_folder
+from .catalogue import NAMESPACE
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .engine import Evaluation, _ByTask, _check_count, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
 from .optimize import ALGOS, OUTPUTS, _latent_id, optimize
@@ -287,7 +288,8 @@ def _signature_shard(family: str, size: str, seed: int, start: int, stop: int) -
 @dataclass(frozen=True)
 class GridRun:
     """One :func:`latent_envs.optimize.optimize` run of a grid (its arguments of the same names;
-    ``env_id`` is kept as the latent id, a plain task id meaning its latent twin)."""
+    ``env_id`` is kept as the latent id, a plain task id meaning its latent twin, or as the
+    Gymnasium id of an env outside the catalogue, whose ``decoder`` then is required)."""
 
     env_id: str
     algo: str = "pgpe"
@@ -296,9 +298,14 @@ class GridRun:
     generations: int | None = None
     final_episodes: int = 100
     curve_episodes: int = 10
+    warm_start: int = 0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "env_id", _latent_id(self.env_id)[0])  # one spelling: the latent id
+        try:
+            object.__setattr__(self, "env_id", _latent_id(self.env_id)[0])  # one spelling: the latent id
+        except ValueError:
+            if self.decoder is None:  # any other env needs the decoder pretrain --env made for it
+                raise
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
@@ -308,7 +315,7 @@ class GridRun:
     @property
     def name(self) -> str:
         """Its folder in the grid: ``<Task>[-<decoder>]-<algo>-seed<seed>``."""
-        task = _latent_id(self.env_id)[1].removesuffix("-v0")
+        task = (_latent_id(self.env_id)[1] if self.env_id.startswith(NAMESPACE) else self.env_id).removesuffix("-v0")
         decoder = ""
         if self.decoder is not None:
             path = Path(self.decoder)
@@ -332,7 +339,8 @@ class RunOutcome:
 def grid(tasks: Sequence[str], algorithms: Sequence[str] = ("pgpe",), seeds: Sequence[int] = (0,),
          **settings: Any) -> list[GridRun]:
     """Every ``(task, algorithm, seed)`` as a :class:`GridRun`; ``settings`` are the other
-    fields, shared by all (``decoder``, ``generations``, ``final_episodes``, ``curve_episodes``)."""
+    fields, shared by all (``decoder``, ``generations``, ``final_episodes``, ``curve_episodes``,
+    ``warm_start``)."""
     return [GridRun(t, a, s, **settings) for t, a, s in itertools.product(tasks, algorithms, seeds)]
 
 
@@ -419,5 +427,5 @@ def _optimize_run(run: GridRun, decoder: str | None, folder: str) -> dict[str, A
     torch.set_num_threads(1)
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
-             curve_episodes=run.curve_episodes, progress=False, overwrite=True)
+             curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start)
     return json.loads((path / "summary.json").read_text())

@@ -149,6 +149,13 @@ def test_grid_runs_are_checked_before_anything_runs(tmp_path):
     assert not (tmp_path / "grid").exists()
 
 
+def test_a_grid_run_of_any_env_needs_its_decoder_and_is_named_by_both():
+    with pytest.raises(ValueError, match="unknown latent task 'Pendulum-v1'"):
+        GridRun("Pendulum-v1")
+    run = GridRun("Pendulum-v1", decoder="runs/pendulum", seed=2, warm_start=20)
+    assert run.env_id == "Pendulum-v1" and run.name == "Pendulum-v1-pendulum-pgpe-seed2"
+
+
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
     runs = [GridRun("MountainCarStandard-v0", decoder="no-such-decoder", **TINY),
             GridRun("MountainCarSpeed-v0", **TINY)]
