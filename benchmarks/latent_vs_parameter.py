@@ -1,4 +1,4 @@
-"""Latent PGPE against parameter-space baselines, at the paper's budgets (issue 4, section 7).
+"""Latent PGPE against parameter-space baselines, at the paper's budgets.
 
     python benchmarks/latent_vs_parameter.py                 # everything (hours on 2 cores)
     python benchmarks/latent_vs_parameter.py --only mc-latent-pgpe reacher-latent-pgpe
