@@ -286,8 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr",
         type=float,
         default=None,
-        help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar and reacher, "
-        "1e-3 for hopper, halfcheetah and any --env)",
+        help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar, reacher and any "
+        "--env, 1e-3 for hopper, halfcheetah and pointmaze)",
     )
     pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
                      "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")

@@ -41,8 +41,9 @@ POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "
 #: Latent PGPE settings of a family outside the catalogue: the paper's Reacher settings
 PGPE_SETTINGS: Mapping[str, Any] = MappingProxyType(
     {"popsize": 10, "std_init": 0.3, "center_lr": 0.1, "std_lr": 0.1, "center_lr_final": 0.2, "generations": 200})
-#: the autoencoder's Adam rate outside the catalogue (1e-4 collapses decoders of 11- to 17-D MuJoCo states)
-AUTOENCODER_LR = 1e-3
+#: the autoencoder's Adam rate outside the catalogue: the paper's (on Pendulum-v1 and InvertedPendulum-v5
+#: it recovers far more than 1e-3 does, docs/any-env.md; pass a config's lr for envs like Hopper's)
+AUTOENCODER_LR = 1e-4
 PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
 PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
 PROBES = 3000  #: probe states, at most (all visited states if fewer)
