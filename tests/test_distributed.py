@@ -14,6 +14,7 @@ from latent_envs.cli import main
 
 ray = pytest.importorskip("ray")
 
+from latent_envs._io import LOCK_NAME  # noqa: E402
 from latent_envs.distributed import (  # noqa: E402
     RUN_SPEC,
     GridRun,
@@ -196,6 +197,26 @@ def kill_session(sid: int) -> None:
         time.sleep(0.05)
 
 
+def kill_lock_holders(out: Path) -> None:
+    """SIGKILL the processes that hold a run folder's lock under ``out`` (a killed driver's Ray
+    workers live in sessions of their own) and wait until every lock is free."""
+    import fcntl
+
+    deadline = time.monotonic() + 10
+    for lock in out.glob(f"*/{LOCK_NAME}"):
+        with open(lock, "a+") as f:
+            while True:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    assert time.monotonic() < deadline, f"{lock} stayed locked"
+                    f.seek(0)
+                    with contextlib.suppress(ValueError, ProcessLookupError):
+                        os.kill(int(f.read().strip()), signal.SIGKILL)
+                    time.sleep(0.05)
+
+
 def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
     out = tmp_path / "grid"
     runs = grid(["MountainCarStandard-v0"], seeds=[0, 1, 2], **TINY)
@@ -213,6 +234,7 @@ def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
     finally:
         kill_session(proc.pid)  # the driver, its local Ray and its workers (in process groups of their own)
         proc.wait()
+        kill_lock_holders(out)
     done = finished()
     assert 0 < len(done) < len(runs)
     before = {name: mtimes(out / name) for name in done}
