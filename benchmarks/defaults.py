@@ -5,7 +5,9 @@ budget, 100 final episodes), one Ray task of a :func:`latent_envs.distributed.ru
 ``OUT/<variant>/``; finished runs are read, not run again, so the benchmark resumes where it
 stopped. A solution is scored by its **normalised return**, ``(R - lb_D) / (ub_D - lb_D)`` with
 the decoder's dataset bounds (its card's ``recovery.bounds``); beside it, the decoder's own
-recovery (the best code of its grid).
+recovery (the best code of its grid, on its one episode) and a fairer ceiling for tasks with
+random starts: the grid's five best codes scored again on 100 fresh episodes, the best of their
+means (cached in ``OUT/<variant>/ceiling-<task>.json``).
 
     python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--warm-start N] [--out runs/defaults]
     python benchmarks/defaults.py --table          # only read finished runs
@@ -22,9 +24,30 @@ import gymnasium as gym
 import numpy as np
 
 import latent_envs
+from latent_envs._io import atomic_write
 from latent_envs.distributed import GridRun, run_grid
+from latent_envs.latent_space import latent_grid
+from latent_envs.optimize import EVAL_SEED
 
 TARGET = 0.9  #: normalised return a run must reach
+TOP = 5  #: grid codes scored again for the ceiling
+
+
+def ceiling(task: str, decoder: str | None, cache: Path) -> float:
+    """The best 100-episode mean return of the decoder grid's :data:`TOP` best single-episode codes."""
+    if cache.exists():
+        return json.loads(cache.read_text())["ceiling"]
+    if decoder is None:
+        decoder, task = gym.spec(task).kwargs["decoder"], latent_envs.find_task(gym.spec(task).kwargs["env"]).id
+    dec = latent_envs.load_decoder(decoder)
+    box, seed = dec.card["recovery"]["box"], dec.card["recovery"]["episode_seed"]  # the recovery's grid and episodes
+    codes = latent_grid(dec, box, seed)
+    once = latent_envs.evaluate(task, dec.decode(codes), policy=dec.family, seed=seed).returns[task][:, 0]
+    best = codes[np.argsort(-once, kind="stable")[:TOP]]
+    value = float(latent_envs.evaluate(task, dec.decode(best), policy=dec.family, episodes=100,
+                                       seed=EVAL_SEED).returns[task].mean(axis=1).max())
+    atomic_write(cache, lambda tmp: Path(tmp).write_text(json.dumps({"ceiling": value})))
+    return value
 
 
 def bounds(task: str, decoder: str | None) -> tuple[float, float, float]:
@@ -51,8 +74,9 @@ def main() -> None:
                    for s in range(args.seeds)] for task in args.tasks}
     if not args.table:
         run_grid([r for rs in runs.values() for r in rs], root, num_cpus=args.num_cpus)
-    print(f"| latent task | seeds | normalised return | seeds >= {TARGET} | decoder recovery |")
-    print("|---|---:|---:|---:|---:|")
+    print(f"| latent task | seeds | normalised return | seeds >= {TARGET} | decoder recovery | "
+          f"best of {TOP} grid codes, 100 episodes |")
+    print("|---|---:|---:|---:|---:|---:|")
     for task, task_runs in runs.items():
         lb, ub, recovery = bounds(task, args.decoder)
         summaries = [root / run.name / "summary.json" for run in task_runs]
@@ -60,7 +84,11 @@ def main() -> None:
         scores = (np.array(finals) - lb) / (ub - lb)
         shown = f"{scores.mean():.2f} +- {scores.std():.2f}" if scores.size else "-"
         name = task.removeprefix("latent_envs/").removesuffix("-v0")
-        print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {(scores >= TARGET).sum()} | {recovery:.2f} |")
+        cache = root / f"ceiling-{name}.json"
+        top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or not args.table else None
+        shown_top = f"{top:.2f}" if top is not None else "-"
+        print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {(scores >= TARGET).sum()} | {recovery:.2f} | "
+              f"{shown_top} |", flush=True)
 
 
 if __name__ == "__main__":
