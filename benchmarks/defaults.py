@@ -1,16 +1,17 @@
 """Latent optimization with the package's defaults on every latent task, over seeds, on Ray.
 
-Each run is ``latent-envs optimize <latent id> --seed S`` (bundled decoder, default algorithm and
-budget, 100 final episodes), one Ray task of a :func:`latent_envs.distributed.run_grid` grid in
-``OUT/<variant>/``; finished runs are read, not run again, so the benchmark resumes where it
-stopped. A solution is scored by its **normalised return**, ``(R - lb_D) / (ub_D - lb_D)`` with
-the decoder's dataset bounds (its card's ``recovery.bounds``); beside it, the decoder's own
-recovery (the best code of its grid, on its one episode) and a fairer ceiling for tasks with
-random starts: the grid's five best codes scored again on 100 fresh episodes, the best of their
-means (cached in ``OUT/<variant>/ceiling-<task>.json``).
+Each run is ``latent-envs optimize <latent id> --seed S`` (bundled decoder, the task's default
+search, 100 final episodes; ``--settings paper``: the paper's Latent PGPE), one Ray task of a
+:func:`latent_envs.distributed.run_grid` grid in ``OUT/<settings>[-warm<N>]/``; finished runs
+are read, not run again, so the benchmark resumes where it stopped. A solution is scored by its
+**normalised return**, ``(R - lb_D) / (ub_D - lb_D)`` with the decoder's dataset bounds (its
+card's ``recovery.bounds``); beside it, the decoder's own recovery (the best code of its grid, on
+its one episode) and a fairer ceiling for tasks with random starts: the grid's five best codes
+scored again on 100 fresh episodes, the best of their means (cached in
+``OUT/<settings>/ceiling-<task>.json``).
 
-    python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--warm-start N] [--out runs/defaults]
-    python benchmarks/defaults.py --table          # only read finished runs
+    python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--settings paper] [--warm-start N]
+    python benchmarks/defaults.py --out runs/defaults --table   # only read finished runs
     python benchmarks/defaults.py --tasks Pendulum-v1 --decoder runs/pendulum   # any env, its decoder
 """
 
@@ -27,6 +28,7 @@ import latent_envs
 from latent_envs._io import atomic_write
 from latent_envs.distributed import GridRun, run_grid
 from latent_envs.latent_space import latent_grid
+from latent_envs.optim import SETTINGS
 from latent_envs.optimize import EVAL_SEED
 
 TARGET = 0.9  #: normalised return a run must reach
@@ -64,13 +66,14 @@ def main() -> None:
                         help="latent ids (default: all), or Gymnasium ids of --decoder")
     parser.add_argument("--decoder", help="a decoder made by pretrain --env, for Gymnasium ids")
     parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--warm-start", type=int, default=0, help="optimize --warm-start N")
+    parser.add_argument("--settings", choices=SETTINGS, default="default", help="optimize --settings")
+    parser.add_argument("--warm-start", type=int, help="optimize --warm-start N (default: the settings')")
     parser.add_argument("--out", default="runs/defaults", help="one grid folder per variant")
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
     parser.add_argument("--table", action="store_true", help="read finished runs only")
     args = parser.parse_args()
-    root = Path(args.out) / (f"warm{args.warm_start}" if args.warm_start else "default")
-    runs = {task: [GridRun(task, "pgpe", s, decoder=args.decoder, warm_start=args.warm_start)
+    root = Path(args.out) / (args.settings + (f"-warm{args.warm_start}" if args.warm_start is not None else ""))
+    runs = {task: [GridRun(task, None, s, decoder=args.decoder, warm_start=args.warm_start, settings=args.settings)
                    for s in range(args.seeds)] for task in args.tasks}
     if not args.table:
         run_grid([r for rs in runs.values() for r in rs], root, num_cpus=args.num_cpus)

@@ -3,8 +3,9 @@
 Each environment family has one JSON file in ``tasks/`` (installed as the package data
 ``latent_envs.tasks``) holding its horizon, the state bounds that standardise policy inputs,
 its action dimension, the layout of its probe states, the engine's chunk of episodes, the
-paper's PGPE settings, the policy sizes, the thresholds of its terminations, the default
-learning rate of its autoencoder and, per task, a reward *specification*.
+paper's PGPE settings and the package's default search, the policy sizes, the thresholds of its
+terminations, the default learning rate of its autoencoder and, per task, a reward
+*specification* (and, where it differs from the family's, its default search).
 The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 import functools
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from types import MappingProxyType
 from typing import Any
@@ -38,6 +39,8 @@ class TaskSpec:
     reward: Mapping[str, Any]
     terminates_when: str | None  #: name of a boolean feature, or ``None`` (time limit only)
     reward_threshold: float | None = None  #: the return at which the task counts as solved, where one is set
+    #: the package's default search of its latent twin: the family's ``search`` entry, the task's over it
+    search: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def env_id(self) -> str:
@@ -80,6 +83,7 @@ class FamilySpec:
     probes: ProbeSpec  #: the states on which policies' behaviours are compared
     engine_chunk: int  #: episodes the engine simulates at once by default (the fastest measured)
     pgpe: Mapping[str, Any]  #: the paper's Latent PGPE settings for this family (``generations`` included)
+    search: Mapping[str, Any]  #: the package's default search of its latent tasks (:mod:`latent_envs.optim.settings`)
     policy_sizes: Mapping[str, tuple[int, ...]]
     latent_decoder: str  #: the bundled decoder of the family's latent tasks
     autoencoder_lr: float  #: the Adam rate ``pretrain`` trains this family's autoencoders at by default
@@ -138,6 +142,7 @@ def load_family(name: str) -> FamilySpec:
             reward=MappingProxyType(dict(entry["reward"])),
             terminates_when=entry["terminates_when"],
             reward_threshold=entry.get("reward_threshold"),
+            search=MappingProxyType({**raw["search"], **entry.get("search", {})}),
         )
         for task_id, entry in raw["tasks"].items()
     }
@@ -154,6 +159,7 @@ def load_family(name: str) -> FamilySpec:
         probes=_probes(name, raw["probes"]),
         engine_chunk=int(raw["engine_chunk"]),
         pgpe=MappingProxyType(dict(raw["pgpe"])),
+        search=MappingProxyType(dict(raw["search"])),
         policy_sizes=MappingProxyType({k: tuple(v) for k, v in raw["policy_sizes"].items()}),
         latent_decoder=raw["latent_decoder"],
         autoencoder_lr=float(raw["autoencoder_lr"]),

@@ -169,6 +169,7 @@ def _optimize(args: argparse.Namespace) -> int:
         video=args.video,
         device=args.device,
         warm_start=args.warm_start,
+        settings=args.settings,
     )
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
     print(
@@ -186,7 +187,8 @@ def _grid(args: argparse.Namespace) -> int:
 
     _check_counts(args, generations=1, final_episodes=1, num_cpus=1, warm_start=0)
     runs = grid(args.tasks, args.algorithms, parse_seeds(args.seeds), decoder=args.decoder,
-                generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start)
+                generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start,
+                settings=args.settings)
     outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
                         progress=not args.quiet)
     print(f"{'run':<48}{'status':>10}{'final return':>14}")
@@ -237,6 +239,21 @@ def _device_option(parser: argparse.ArgumentParser, what: str) -> None:
     """``--device``: where ``what``."""
     parser.add_argument("--device", default="cpu", help=f"where {what}, the physics staying on the CPU: cpu "
                         "(default), cuda, cuda:N or auto (CUDA if present)")
+
+
+def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> None:
+    """``--settings`` and the options that change them: ``--algo`` (with ``algo``), ``--generations``,
+    ``--warm-start``."""
+    from .optim.settings import ALGOS, SETTINGS
+
+    parser.add_argument("--settings", choices=SETTINGS, default="default",
+                        help="the task's default search (a warm start, then CMA-ES) or the paper's Latent PGPE")
+    if algo:
+        parser.add_argument("--algo", choices=ALGOS, help="search algorithm (default: the settings')")
+    parser.add_argument("--generations", type=int, help="generations (default: the settings')")
+    parser.add_argument("--warm-start", type=int, metavar="N",
+                        help="score N uniform codes first and start pgpe/cma at the best (counted in the env "
+                        "steps; default: the settings'; 0: start at the box's centre)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -326,23 +343,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="latent behaviour optimization of a task (no arguments: the quick Mountain Car trial)",
         description="Search the latent codes of a latent task with PGPE, CMA-ES, PPO or SAC; evaluate "
         "the solution on fresh episodes; write the learning curve (CSV + PNG), the solution (latent "
-        "code + decoded policy weights) and a summary. Without arguments: Latent PGPE on "
-        f"{QUICK_TRIAL} with the bundled Mountain Car Medium 2D decoder.",
+        "code + decoded policy weights) and a summary. The default search is the task's (a warm start "
+        "from a batch of codes, then CMA-ES); --settings paper is the paper's Latent PGPE. Without "
+        f"arguments: {QUICK_TRIAL} with the bundled Mountain Car Medium 2D decoder.",
     )
     opt.add_argument("env_id", nargs="?", default=QUICK_TRIAL,
                      help=f"latent task id (default {QUICK_TRIAL}), or the Gymnasium id of a --decoder made by "
                      "pretrain --env")
     opt.add_argument("--decoder", help="bundled decoder name or path (default: the task's bundled decoder)")
-    opt.add_argument("--algo", choices=ALGOS, default="pgpe", help="search algorithm (default pgpe)")
-    opt.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
+    _settings_options(opt)
     opt.add_argument("--seed", type=int, default=0, help="seed of the search and its episodes")
     opt.add_argument("--final-episodes", type=int, default=100, help="episodes of the final evaluation")
     opt.add_argument("--out", help="output folder (default runs/optimize/<task>-<algo>-seed<seed>); refused if it "
                      "holds another run, unless --overwrite")
     opt.add_argument("--overwrite", action="store_true", help="replace another run's outputs in --out")
-    opt.add_argument("--warm-start", type=int, default=0, metavar="N",
-                     help="score N uniform codes in one rollout first and start pgpe/cma at the best (counted in "
-                     "the env steps; default 0: start at the box's centre)")
     opt.add_argument("--video", help="write the solution's episode to this .gif (or .mp4, with imageio-ffmpeg)")
     _device_option(opt, "the decoding, the policy forward and SB3's networks run")
     opt.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -357,12 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins), "
                      "or Gymnasium ids of a --decoder made by pretrain --env")
-    grd.add_argument("--algorithms", nargs="+", choices=ALGOS, default=["pgpe"], help="search algorithms")
+    grd.add_argument("--algorithms", nargs="+", choices=ALGOS, help="search algorithms (default: the settings')")
     grd.add_argument("--seeds", nargs="+", default=["0"], help="seeds and ranges, e.g. 0-9 12 (default 0)")
     grd.add_argument("--decoder", help="bundled decoder name or path (default: each task's bundled decoder)")
-    grd.add_argument("--generations", type=int, help="generations (default: the paper's for the family)")
     grd.add_argument("--final-episodes", type=int, default=100, help="episodes of each final evaluation")
-    grd.add_argument("--warm-start", type=int, default=0, metavar="N", help="as optimize --warm-start")
+    _settings_options(grd, algo=False)
     grd.add_argument("--out", required=True, help="the grid's folder, one subfolder per run")
     grd.add_argument("--overwrite", action="store_true", help="replace folders that hold other runs")
     grd.add_argument("--address", help="an existing Ray cluster (e.g. auto, or HOST:PORT); default a local Ray")

@@ -41,7 +41,8 @@ from ._io import atomic_write, writable_folder
 from .catalogue import NAMESPACE
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .engine import Evaluation, _ByTask, _check_count, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
-from .optimize import ALGOS, OUTPUTS, _latent_id, optimize
+from .optim.settings import ALGOS, SETTINGS
+from .optimize import OUTPUTS, _latent_id, optimize
 from .policies import MLPPolicyFamily, policy_family
 from .probes import probe_states
 
@@ -292,13 +293,14 @@ class GridRun:
     Gymnasium id of an env outside the catalogue, whose ``decoder`` then is required)."""
 
     env_id: str
-    algo: str = "pgpe"
+    algo: str | None = None  #: ``None``: the settings' algorithm
     seed: int = 0
     decoder: str | None = None
     generations: int | None = None
     final_episodes: int = 100
     curve_episodes: int = 10
-    warm_start: int = 0
+    warm_start: int | None = None
+    settings: str = "default"
 
     def __post_init__(self) -> None:
         try:
@@ -306,21 +308,26 @@ class GridRun:
         except ValueError:
             if self.decoder is None:  # any other env needs the decoder pretrain --env made for it
                 raise
-        if self.algo not in ALGOS:
+        if self.algo is not None and self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
+        if self.settings not in SETTINGS:
+            raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS)}")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         object.__setattr__(self, "seed", int(self.seed))
 
     @property
     def name(self) -> str:
-        """Its folder in the grid: ``<Task>[-<decoder>]-<algo>-seed<seed>``."""
+        """Its folder in the grid: ``<Task>[-<decoder>]-<search>-seed<seed>``, the search being
+        the settings' name, the algorithm's, or both (``cma``, ``paper``, ``pgpe-paper``)."""
         task = (_latent_id(self.env_id)[1] if self.env_id.startswith(NAMESPACE) else self.env_id).removesuffix("-v0")
         decoder = ""
         if self.decoder is not None:
             path = Path(self.decoder)
             decoder = "-" + (path.parent.name if path.suffix in (".json", ".safetensors") else path.name)
-        return f"{task}{decoder}-{self.algo}-seed{self.seed}"
+        search = "-".join(x for x in (self.algo, None if self.algo and self.settings == "default" else self.settings)
+                          if x)
+        return f"{task}{decoder}-{search}-seed{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -336,12 +343,12 @@ class RunOutcome:
     error: str | None = None
 
 
-def grid(tasks: Sequence[str], algorithms: Sequence[str] = ("pgpe",), seeds: Sequence[int] = (0,),
-         **settings: Any) -> list[GridRun]:
-    """Every ``(task, algorithm, seed)`` as a :class:`GridRun`; ``settings`` are the other
-    fields, shared by all (``decoder``, ``generations``, ``final_episodes``, ``curve_episodes``,
-    ``warm_start``)."""
-    return [GridRun(t, a, s, **settings) for t, a, s in itertools.product(tasks, algorithms, seeds)]
+def grid(tasks: Sequence[str], algorithms: Sequence[str] | None = None, seeds: Sequence[int] = (0,),
+         **fields: Any) -> list[GridRun]:
+    """Every ``(task, algorithm, seed)`` as a :class:`GridRun` (no ``algorithms``: the settings');
+    ``fields`` are the others, shared by all (``decoder``, ``generations``, ``final_episodes``,
+    ``curve_episodes``, ``warm_start``, ``settings``)."""
+    return [GridRun(t, a, s, **fields) for t, a, s in itertools.product(tasks, algorithms or [None], seeds)]
 
 
 def parse_seeds(values: Sequence[str]) -> list[int]:
@@ -427,5 +434,6 @@ def _optimize_run(run: GridRun, decoder: str | None, folder: str) -> dict[str, A
     torch.set_num_threads(1)
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
-             curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start)
+             curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start,
+             settings=run.settings)
     return json.loads((path / "summary.json").read_text())

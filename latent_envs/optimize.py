@@ -16,10 +16,13 @@ The folder is validated, created and locked before the search, ``curve.csv`` is 
 ``overwrite``. Latent codes and actions are float32; ``summary.json`` and the printed
 solution hold each as the shortest decimal that reads back as the same float32.
 
-Algorithms: ``pgpe`` (:class:`latent_envs.optim.PGPE`, the paper's settings per family),
-``cma`` (CMA-ES of the ``cma`` package; same population and initial spread), both on the vector
-env, one batched rollout per generation; ``ppo`` and ``sac`` (Stable-Baselines3 on
-:class:`~latent_envs.LatentActionEnv`, one code per step, ``generations x popsize`` steps).
+Settings (:mod:`latent_envs.optim.settings`): ``"default"``, the package's per task (a warm
+start, then CMA-ES), or ``"paper"``, the paper's Latent PGPE of the family; ``algo``,
+``generations`` and ``warm_start`` change one of them. Algorithms: ``pgpe``
+(:class:`latent_envs.optim.PGPE`) and ``cma`` (CMA-ES of the ``cma`` package, the settings'
+population and initial spread), both on the vector env, one batched rollout per generation;
+``ppo`` and ``sac`` (Stable-Baselines3 on :class:`~latent_envs.LatentActionEnv`, one code per
+step, ``generations x popsize`` steps).
 """
 
 from __future__ import annotations
@@ -45,10 +48,11 @@ from .device import Device, resolve_device
 from .envs import LATENT_ID
 from .gym_family import GymFamily
 from .latent_env import LatentActionEnv, LatentVectorEnv
-from .optim import PAPER_SETTINGS, PGPE
+from .optim import PGPE
+from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
 from .policies import MLPPolicyFamily
 
-ALGOS = ("pgpe", "cma", "ppo", "sac")
+__all__ = ["ALGOS", "EVAL_SEED", "OptimizeResult", "optimize"]
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 #: evaluation episodes start from seeds at and above this; the latent envs draw training seeds below it
 EVAL_SEED = 2**31
@@ -68,6 +72,7 @@ class OptimizeResult:
     env_steps: int  #: environment steps used by the search
     curve: list[dict[str, float]] = field(default_factory=list)
     out: Path | None = None
+    settings: SearchSettings | None = None  #: the search's settings, ``algo`` and ``generations`` included
 
     @property
     def final_return(self) -> float:
@@ -86,7 +91,7 @@ def _latent_id(env_id: str) -> tuple[str, str]:
 def optimize(
     env_id: str = QUICK_TRIAL,
     decoder: str | os.PathLike | None = None,
-    algo: str = "pgpe",
+    algo: str | None = None,
     generations: int | None = None,
     seed: int = 0,
     out: str | os.PathLike | None = None,
@@ -96,7 +101,8 @@ def optimize(
     overwrite: bool = False,
     video: str | os.PathLike | None = None,
     device: Device = "cpu",
-    warm_start: int = 0,
+    warm_start: int | None = None,
+    settings: SettingsName | SearchSettings = "default",
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -104,9 +110,9 @@ def optimize(
         env_id: a latent task id (a plain task id means its latent twin), or the Gymnasium id
             of an env outside the catalogue whose ``decoder`` ``pretrain(env=...)`` made.
         decoder: a bundled name or a path (default: the task's bundled decoder).
-        algo: one of :data:`ALGOS`.
-        generations: search generations (default: the paper's for the family); SB3 algorithms
-            take ``generations x popsize`` steps.
+        algo: one of :data:`ALGOS` (default: the settings').
+        generations: search generations (default: the settings'); SB3 algorithms take
+            ``generations x popsize`` steps.
         seed: seed of the search and its episodes.
         out: output folder (default ``runs/optimize/<task>-<algo>-seed<seed>``).
         final_episodes: episodes of the final evaluation (their seeds start at :data:`EVAL_SEED`).
@@ -116,19 +122,22 @@ def optimize(
         video: a ``.gif`` (or ``.mp4``, with imageio-ffmpeg) path for the solution's episode.
         device: where the codes are decoded, the rollouts' policy forward runs and SB3's networks
             train (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
-        warm_start: before the search, this many codes drawn uniformly from the action space
-            (seeded by ``seed``) are scored in one batched rollout, and the best is where PGPE
-            and CMA-ES start (else at the box's centre); their env steps count in the budget,
-            as generation 0 of the curve.
+        warm_start: codes of the warm start (default: the settings'; 0: none, PGPE and CMA-ES
+            start at the box's centre). They are drawn uniformly from the action space (seeded by
+            ``seed``) and scored in one batched rollout, the settings' ``warm_top`` best again on
+            ``warm_episodes`` episodes; the best is where the search starts. Their env steps count
+            in the budget, as generation 0 of the curve.
+        settings: ``"default"`` (the package's for the task), ``"paper"`` (the paper's Latent PGPE
+            of the family) or a :class:`~latent_envs.optim.SearchSettings`.
     """
-    if algo not in ALGOS:
+    if algo is not None and algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
     device = resolve_device(device)
     loaded = load_decoder(decoder) if decoder is not None else None
     gym_family = loaded.family.spec if loaded is not None and isinstance(loaded.family.spec, GymFamily) else None
     if gym_family is None:
         latent_id, task_id = _latent_id(env_id)
-        settings = dict(PAPER_SETTINGS[find_task(task_id).family])
+        task = find_task(task_id)
         kwargs = {} if decoder is None else {"decoder": decoder}
         threshold = success_threshold(task_id)
 
@@ -137,26 +146,22 @@ def optimize(
     else:  # any Gymnasium env, through the generic latent env
         if env_id != gym_family.env_id:
             raise ValueError(f"decoder {loaded!r} is for {gym_family.env_id}, not {env_id}")
-        latent_id, task_id = LATENT_ID, env_id
-        settings = dict(gym_family.pgpe)
+        latent_id, task_id, task = LATENT_ID, env_id, gym_family
         kwargs = {"env": env_id, "decoder": loaded}
         threshold = gym.spec(env_id).reward_threshold
 
         def make_env() -> gym.Env:
             return gym_family.make_env(render_mode="rgb_array")
-    planned = settings.pop("generations")
-    generations = planned if generations is None else generations
-    for label, value, low in (("generations", generations, 1), ("final_episodes", final_episodes, 1),
-                              ("curve_episodes", curve_episodes, 0), ("warm_start", warm_start, 0)):
+    settings = _settings(settings, task, algo, generations, warm_start)
+    for label, value, low in (("final_episodes", final_episodes, 1), ("curve_episodes", curve_episodes, 0)):
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
-    if warm_start and algo not in ("pgpe", "cma"):
-        raise ValueError(f"warm_start needs a search with a starting point (pgpe, cma), not {algo}")
+    algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
     if video is not None:
         _check_video(Path(video), task_id, make_env)
-    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings["popsize"], device=device, **kwargs).unwrapped
+    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device, **kwargs).unwrapped
     # the search's and the warm start's episode seeds stay below EVAL_SEED
-    seed_limit = EVAL_SEED - (envs.num_envs + warm_start) * envs.episodes
+    seed_limit = EVAL_SEED - envs.num_envs * envs.episodes - settings.warm_start_episodes
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
         raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
     seed = int(seed)
@@ -191,21 +196,40 @@ def optimize(
         bar = tqdm(total=generations, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         try:
-            start_at = _warm_start(envs, warm_start, seed, record) if warm_start else None
+            start_at = _warm_start(envs, settings, seed, record) if warm_start else None
             runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-            solution = runner(algo, envs, settings, generations, seed, record, start_at)
+            solution = runner(algo, envs, settings, seed, record, start_at)
         finally:
             bar.close()
         final = score(solution, final_episodes, EVAL_SEED)
         space = envs.single_action_space
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
         result = OptimizeResult(latent_id if gym_family is None else env_id, algo, name, seed,
-                                envs.latent_code(action), action, final, used, curve, out)
+                                envs.latent_code(action), action, final, used, curve, out, settings)
         params = dec.decode(result.latent_code, device)
         _save(result, params, time.perf_counter() - start, task_id, threshold)
         if video is not None:
             write_video(make_env, dec.family, params, Path(video), EVAL_SEED)
     return result
+
+
+def _settings(settings: SettingsName | SearchSettings, task: Any, algo: str | None, generations: int | None,
+              warm_start: int | None) -> SearchSettings:
+    """``settings`` (a name: the task's) with the arguments that change them."""
+    base = settings if isinstance(settings, SearchSettings) else search_settings(task, settings)
+    changes: dict[str, Any] = {}
+    if algo is not None:
+        changes["algo"] = algo
+    if generations is not None:
+        changes["generations"] = generations
+    if warm_start is not None:
+        if not isinstance(warm_start, int) or isinstance(warm_start, bool) or warm_start < 0:
+            raise ValueError(f"warm_start must be an integer >= 0, got {warm_start!r}")
+        if warm_start and (algo or base.algo) not in STARTED:
+            raise ValueError(f"warm_start needs a search with a starting point ({', '.join(STARTED)}), "
+                             f"not {algo or base.algo}")
+        changes.update(warm_start=warm_start, warm_top=min(base.warm_top, warm_start))
+    return base.replace(**changes)
 
 
 # -- the algorithms: each returns its solution (an action of the latent env) ----------------------
@@ -216,37 +240,46 @@ def _steps(info: dict[str, Any]) -> int:
     return int(info["final_info"]["episode_lengths"].sum())
 
 
-def _warm_start(envs: LatentVectorEnv, n: int, seed: int, record: Record) -> np.ndarray:
-    """The best of ``n`` uniform actions (codes), scored in one rollout from seeds after the search's first."""
-    space = envs.single_action_space
+def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record) -> np.ndarray:
+    """The warm start's best action (code): ``warm_start`` uniform ones scored on one episode
+    each, from seeds after the search's first generation's, then the ``warm_top`` best on
+    ``warm_episodes`` episodes each, from the seeds after those; one generation of the curve."""
+    space, n, task = envs.single_action_space, settings.warm_start, envs.task_id
     actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
     first = seed + envs.num_envs * envs.episodes
-    result = envs.evaluate_codes(envs.latent_code(actions), first + envs.episodes * np.arange(n))
-    rewards = result.returns[envs.task_id].mean(axis=1)
+    result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1)
+    rewards = result.returns[task][:, 0]
+    steps = int(result.lengths[task].sum())
     best = actions[int(np.argmax(rewards))]
-    record(rewards, int(result.lengths[envs.task_id].sum()), best)
+    if settings.warm_top:
+        top = np.argsort(-rewards, kind="stable")[:settings.warm_top]
+        again = envs.evaluate_codes(envs.latent_code(actions[top]),
+                                    first + n + settings.warm_episodes * np.arange(len(top)), settings.warm_episodes)
+        steps += int(again.lengths[task].sum())
+        best = actions[top[int(np.argmax(again.returns[task].mean(axis=1)))]]
+    record(rewards, steps, best)
     return best
 
 
-def _pgpe(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
           start_at: np.ndarray | None) -> np.ndarray:
     center = np.zeros(envs.single_action_space.shape) if start_at is None else start_at.astype(np.float64)
-    es = PGPE(center, **settings, generations=generations, seed=seed)
+    es = PGPE(center, **settings.pgpe, seed=seed)
     envs.reset(seed=seed)
-    for _ in range(generations):
+    for _ in range(es.generations):
         _, rewards, _, _, info = envs.step(es.ask())
         es.tell(rewards)
         record(rewards, _steps(info), es.center)
     return es.center
 
 
-def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+def _cma(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
          start_at: np.ndarray | None) -> np.ndarray:
     cma = _require("cma", "cma")
     space = envs.single_action_space
     es = cma.CMAEvolutionStrategy(
         np.zeros(space.shape) if start_at is None else start_at.astype(np.float64),
-        settings["std_init"],
+        settings.std_init,
         {
             "popsize": envs.num_envs,
             "seed": seed + 1,  # cma reads seed 0 as "random"
@@ -255,7 +288,7 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
         },
     )
     envs.reset(seed=seed)
-    for _ in range(generations):
+    for _ in range(settings.generations):
         candidates = np.asarray(es.ask())
         _, rewards, _, _, info = envs.step(candidates)
         es.tell(list(candidates), list(-rewards))
@@ -263,7 +296,7 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
     return np.asarray(es.result.xfavorite)
 
 
-def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, seed: int, record: Record,
+def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
          start_at: np.ndarray | None) -> np.ndarray:
     sb3 = _require("stable_baselines3", "stable-baselines3")
     from stable_baselines3.common.callbacks import BaseCallback
@@ -303,7 +336,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: dict, generations: int, see
                 self.rewards, self.steps = [], 0
             return True
 
-    model.learn(total_timesteps=generations * popsize, callback=Recorder())  # whole rollouts of popsize steps
+    model.learn(total_timesteps=settings.generations * popsize, callback=Recorder())  # whole rollouts of popsize steps
     env.close()
     return model.predict(obs0, deterministic=True)[0][0]
 
@@ -415,7 +448,7 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float, task_id: s
             )
 
     atomic_write(out / "solution.npz", write_npz)
-    summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns")}
+    summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns", "settings")}
     summary.update(
         latent_code=float32_values(result.latent_code),
         action=float32_values(result.action),
@@ -423,6 +456,7 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float, task_id: s
         final_return_std=float(result.final_returns.std()),
         final_episodes=len(result.final_returns),
         seconds=round(seconds, 2),
+        settings=asdict(result.settings),
     )
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2) + "\n"))
     plot_curve(result.curve, out / "curve.png", f"{result.algo} on {task_id}", threshold=threshold)

@@ -164,7 +164,7 @@ def test_evaluate_then_optimize_from_the_command_line(run, tmp_path, capsys):
     assert set(recovery) == {"Pendulum-v1"} and np.isfinite(recovery["Pendulum-v1"])
     assert main(["optimize", "Pendulum-v1", "--decoder", str(run), "--generations", "2", "--final-episodes", "3",
                  "--out", str(tmp_path / "opt"), "--quiet"]) == 0
-    assert "pgpe on Pendulum-v1" in capsys.readouterr().out
+    assert "cma on Pendulum-v1" in capsys.readouterr().out  # the default search of an env outside the catalogue
     assert (tmp_path / "opt" / "summary.json").exists()
     assert main(["optimize", "InvertedPendulum-v5", "--decoder", str(run), "--quiet"]) == 2
     assert "is for Pendulum-v1, not InvertedPendulum-v5" in capsys.readouterr().err

@@ -107,16 +107,17 @@ def mtimes(folder: Path) -> dict[str, float]:
     return {str(f.relative_to(folder)): f.stat().st_mtime_ns for f in sorted(folder.rglob("*")) if f.is_file()}
 
 
-TINY = {"generations": 2, "final_episodes": 2, "curve_episodes": 0}
+TINY = {"generations": 2, "final_episodes": 2, "curve_episodes": 0, "settings": "paper"}
 
 
 def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
     out = tmp_path / "grid"
     args = ["grid", "--tasks", "MountainCarStandard-v0", "latent_envs/LatentMountainCarLeft-v0", "--seeds", "0-1",
-            "--generations", "2", "--final-episodes", "2", "--out", str(out), "--quiet"]
+            "--generations", "2", "--final-episodes", "2", "--settings", "paper", "--out", str(out), "--quiet"]
     assert main(args) == 0
     assert "4 runs in" in capsys.readouterr().out.splitlines()[-1]
-    runs = grid(["MountainCarStandard-v0", "MountainCarLeft-v0"], ["pgpe"], [0, 1], generations=2, final_episodes=2)
+    runs = grid(["MountainCarStandard-v0", "MountainCarLeft-v0"], None, [0, 1], generations=2, final_episodes=2,
+                settings="paper")
     names = sorted(r.name for r in runs)
     assert sorted(p.name for p in out.iterdir()) == names
     for name in names:
@@ -126,17 +127,17 @@ def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
     assert [o.status for o in outcomes] == ["skipped"] * 4 and mtimes(out) == before
     assert outcomes[0].summary["env_id"] == "latent_envs/LatentMountainCarStandard-v0"
     # a run without all its outputs (as if killed) runs again, alone
-    (out / "MountainCarLeft-pgpe-seed1" / "curve.png").unlink()
+    (out / "MountainCarLeft-paper-seed1" / "curve.png").unlink()
     outcomes = run_grid(runs, out, progress=False)
     assert {o.folder.name: o.status for o in outcomes} == {
-        "MountainCarStandard-pgpe-seed0": "skipped", "MountainCarStandard-pgpe-seed1": "skipped",
-        "MountainCarLeft-pgpe-seed0": "skipped", "MountainCarLeft-pgpe-seed1": "finished"}
+        "MountainCarStandard-paper-seed0": "skipped", "MountainCarStandard-paper-seed1": "skipped",
+        "MountainCarLeft-paper-seed0": "skipped", "MountainCarLeft-paper-seed1": "finished"}
     after = mtimes(out)
     assert {k for k in after if after[k] != before.get(k)} <= {
-        f"MountainCarLeft-pgpe-seed1/{f}" for f in (*OUTPUTS, RUN_SPEC, ".latent-envs.lock")}
+        f"MountainCarLeft-paper-seed1/{f}" for f in (*OUTPUTS, RUN_SPEC, ".latent-envs.lock")}
     # other settings in the same folder: refused before anything runs
     with pytest.raises(ValueError, match="holds another run"):
-        run_grid(grid(["MountainCarLeft-v0"], seeds=[0], generations=3, final_episodes=2), out)
+        run_grid(grid(["MountainCarLeft-v0"], seeds=[0], generations=3, final_episodes=2, settings="paper"), out)
 
 
 def test_grid_runs_are_checked_before_anything_runs(tmp_path):
@@ -144,7 +145,7 @@ def test_grid_runs_are_checked_before_anything_runs(tmp_path):
         grid(["MountainCarStandard-v0"], ["adam"])
     with pytest.raises(ValueError, match="unknown latent task"):
         GridRun("NoSuchTask-v0")
-    with pytest.raises(ValueError, match="same folder name: MountainCarStandard-pgpe-seed0"):
+    with pytest.raises(ValueError, match="same folder name: MountainCarStandard-default-seed0"):
         run_grid([GridRun("MountainCarStandard-v0"), GridRun("latent_envs/LatentMountainCarStandard-v0")],
                  tmp_path / "grid")
     assert not (tmp_path / "grid").exists()
@@ -154,7 +155,7 @@ def test_a_grid_run_of_any_env_needs_its_decoder_and_is_named_by_both():
     with pytest.raises(ValueError, match="unknown latent task 'Pendulum-v1'"):
         GridRun("Pendulum-v1")
     run = GridRun("Pendulum-v1", decoder="runs/pendulum", seed=2, warm_start=20)
-    assert run.env_id == "Pendulum-v1" and run.name == "Pendulum-v1-pendulum-pgpe-seed2"
+    assert run.env_id == "Pendulum-v1" and run.name == "Pendulum-v1-pendulum-default-seed2"
 
 
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
@@ -168,7 +169,8 @@ def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
 KILLED_GRID = """
 import sys
 from latent_envs.distributed import grid, run_grid
-runs = grid(["MountainCarStandard-v0"], seeds=[0, 1, 2], generations=2, final_episodes=2, curve_episodes=0)
+runs = grid(["MountainCarStandard-v0"], seeds=[0, 1, 2], generations=2, final_episodes=2, curve_episodes=0,
+            settings="paper")
 run_grid(runs, sys.argv[1], num_cpus=1, progress=False)  # one CPU: one run after the other
 """
 

@@ -7,7 +7,7 @@ import pytest
 
 import latent_envs
 from latent_envs.cli import main
-from latent_envs.optim import PAPER_SETTINGS, PGPE
+from latent_envs.optim import PAPER_SETTINGS, PGPE, SearchSettings, search_settings
 from latent_envs.optimize import EVAL_SEED, optimize
 
 
@@ -83,7 +83,7 @@ def test_pgpe_rejects_bad_use():
 
 
 def test_latent_pgpe_improves_mountain_car_over_its_initial_centre(tmp_path):
-    result = optimize(generations=12, seed=1, out=tmp_path / "run", final_episodes=20)
+    result = optimize(generations=12, seed=1, out=tmp_path / "run", final_episodes=20, settings="paper")
     decoder = latent_envs.load_decoder("mountaincar-medium-2d")
     low, high = decoder.latent_box()
     start = latent_envs.evaluate("MountainCarStandard-v0", decoder.decode((low + high)[None] / 2), episodes=20,
@@ -99,8 +99,8 @@ def test_latent_pgpe_improves_mountain_car_over_its_initial_centre(tmp_path):
 
 
 def test_optimize_is_deterministic_for_a_seed(tmp_path):
-    a = optimize(generations=3, seed=4, out=tmp_path / "a", final_episodes=2, curve_episodes=1)
-    b = optimize(generations=3, seed=4, out=tmp_path / "b", final_episodes=2, curve_episodes=1)
+    a = optimize(generations=3, seed=4, out=tmp_path / "a", final_episodes=2, curve_episodes=1, warm_start=6)
+    b = optimize(generations=3, seed=4, out=tmp_path / "b", final_episodes=2, curve_episodes=1, warm_start=6)
     np.testing.assert_array_equal(a.latent_code, b.latent_code)
     assert a.curve == b.curve
 
@@ -112,7 +112,8 @@ def test_a_warm_start_scores_random_codes_first_and_starts_at_the_best(tmp_path,
     starts = []
     runner = getattr(module, f"_{algo}")
     monkeypatch.setattr(module, f"_{algo}", lambda *a: starts.append(a[-1]) or runner(*a))
-    result = optimize(algo=algo, generations=2, seed=3, out=tmp_path / algo, final_episodes=2, warm_start=12)
+    result = optimize(algo=algo, generations=2, seed=3, out=tmp_path / algo, final_episodes=2, warm_start=12,
+                      settings="paper")
     warm, *search = result.curve
     assert [row["generation"] for row in result.curve] == [0, 1, 2]
     assert warm["env_steps"] > 0 and result.env_steps == search[-1]["env_steps"]
@@ -138,7 +139,8 @@ def centre_return(task, episodes):
 def test_optimize_cli_runs_every_algorithm(tmp_path, algo, generations, capsys):
     task = "MountainCarHeight-v0"  # the centre's car stands still (return 0); any swing scores
     out = tmp_path / algo
-    assert main(["optimize", f"latent_envs/Latent{task}", "--algo", algo, "--generations", str(generations),
+    assert main(["optimize", f"latent_envs/Latent{task}", "--settings", "paper", "--algo", algo,
+                 "--generations", str(generations),
                  "--seed", "1", "--final-episodes", "3", "--quiet", "--out", str(out)]) == 0
     assert "env steps used" in capsys.readouterr().out
     rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
@@ -163,7 +165,8 @@ def test_paper_settings_cover_every_family():
 
 
 def test_optimize_runs_on_reacher_with_its_bundled_decoder(tmp_path):
-    result = optimize("latent_envs/LatentReacherSpeed-v0", generations=2, out=tmp_path, final_episodes=3)
+    result = optimize("latent_envs/LatentReacherSpeed-v0", generations=2, out=tmp_path, final_episodes=3,
+                      settings="paper")
     assert result.decoder == "reacher-medium-5d" and result.latent_code.shape == (5,)
     assert result.env_steps == 2 * 10 * 50  # 2 generations x popsize 10 x 50 steps
 
@@ -187,7 +190,8 @@ def test_the_same_pgpe_searches_raw_policy_weights():
 
 # -- outputs: validated first, written as they grow, never over another run -------------------------
 def no_search(monkeypatch):
-    monkeypatch.setattr("latent_envs.optimize._pgpe", lambda *a: pytest.fail("searched before failing"))
+    for stage in ("_warm_start", "_pgpe", "_cma"):
+        monkeypatch.setattr(f"latent_envs.optimize.{stage}", lambda *a: pytest.fail("searched before failing"))
 
 
 @pytest.mark.parametrize("out", ["/dev/null", "/proc/x", "/dev/null/x"])
@@ -216,7 +220,7 @@ def test_the_curve_is_written_every_generation(tmp_path, monkeypatch):
         tell(self, fitness)
 
     monkeypatch.setattr(PGPE, "tell", spy)
-    optimize(generations=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0)
+    optimize(generations=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0, settings="paper")
     assert seen == [0, 1, 2]  # before each generation's update: the rows of the earlier generations
 
 
@@ -308,8 +312,67 @@ def test_a_task_that_cannot_render_fails_before_the_search(tmp_path, monkeypatch
 
     make = gym.make
     monkeypatch.setattr("latent_envs.optimize.gym.make", lambda *a, **kw: Broken(make(*a, **kw)))
-    monkeypatch.setattr("latent_envs.optimize._pgpe", lambda *a: pytest.fail("searched before failing"))
+    no_search(monkeypatch)
     assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--quiet", "--out", str(tmp_path / "run"),
                  "--video", str(tmp_path / "x.gif")]) == 2
     err = capsys.readouterr().err
     assert "cannot render" in err and "MUJOCO_GL=egl" in err and "no OpenGL context" in err
+
+
+# -- search settings: the paper's and the package's defaults ------------------------------------
+def test_every_latent_task_has_default_and_paper_settings():
+    for task_id in latent_envs.list_tasks():
+        task = latent_envs.find_task(task_id)
+        default, paper = search_settings(task), search_settings(task, "paper")
+        assert paper == SearchSettings(algo="pgpe", **PAPER_SETTINGS[task.family])
+        assert default == SearchSettings(**{**latent_envs.load_family(task.family).search, **task.search})
+    assert search_settings(latent_envs.find_task("MountainCarStandard-v0"), "paper").popsize == 4
+    with pytest.raises(ValueError, match="unknown settings 'fast'"):
+        search_settings(latent_envs.find_task("MountainCarStandard-v0"), "fast")
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"algo": "adam"}, "unknown algorithm 'adam'"),
+    ({"popsize": 1}, "popsize must be an integer >= 2"),
+    ({"std_init": 0.0}, "std_init must be a positive number"),
+    ({"warm_start": 2, "warm_top": 3}, r"warm_top \(3\) cannot exceed warm_start \(2\)"),
+    ({"algo": "sac", "warm_start": 4}, "a warm start needs a search with a starting point"),
+])
+def test_bad_search_settings_are_refused_by_name(bad, message):
+    with pytest.raises(ValueError, match=message):
+        SearchSettings(**bad)
+    with pytest.raises(ValueError, match=r"tasks/x.json: unknown search settings \['sigma'\]"):
+        SearchSettings.from_mapping({"sigma": 1.0}, "tasks/x.json")
+
+
+def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the_best_of_those(tmp_path, monkeypatch):
+    import latent_envs.optimize as module
+
+    starts = []
+    monkeypatch.setattr(module, "_cma", lambda *a: starts.append(a[-1]) or a[-1])
+    settings = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=1, warm_start=12, warm_top=3,
+                              warm_episodes=2)
+    result = optimize(seed=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0, settings=settings)
+    draws = np.random.default_rng([3, 12]).uniform(-1, 1, (12, 2)).astype(np.float32)
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=4).unwrapped
+    task = "MountainCarStandard-v0"
+    once = envs.evaluate_codes(envs.latent_code(draws), 3 + 4 + np.arange(12), 1)
+    top = np.argsort(-once.returns[task][:, 0], kind="stable")[:3]
+    again = envs.evaluate_codes(envs.latent_code(draws[top]), 3 + 4 + 12 + 2 * np.arange(3), 2)
+    np.testing.assert_array_equal(starts[0], draws[top[int(np.argmax(again.returns[task].mean(axis=1)))]])
+    assert result.env_steps == once.lengths[task].sum() + again.lengths[task].sum()
+    saved = json.loads((tmp_path / "run" / "summary.json").read_text())["settings"]
+    assert SearchSettings(**saved) == settings
+
+
+def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):
+    task = latent_envs.find_task("MountainCarStandard-v0")
+    out = tmp_path / "run"
+    assert main(["optimize", "--generations", "2", "--warm-start", "20", "--final-episodes", "1", "--quiet",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algo"] == search_settings(task).algo == "cma"
+    assert SearchSettings(**summary["settings"]) == search_settings(task).replace(generations=2, warm_start=20)
+    rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
+    assert [int(r["generation"]) for r in rows] == [0, 1, 2]  # the warm start, then the generations
+    assert optimize(algo="ppo", generations=1, out=tmp_path / "ppo", final_episodes=1).settings.warm_start == 0

@@ -1,0 +1,119 @@
+"""Search settings: the paper's Latent PGPE, and the package's defaults per task.
+
+A :class:`SearchSettings` names the algorithm, its population, initial spread and generations,
+PGPE's learning rates, and an optional warm start. ``search_settings(task, "paper")`` is the
+paper's Latent PGPE for the task's family (appendix "(Latent) PGPE"; the catalogue's ``pgpe``
+entry); ``search_settings(task)`` the package's default, the catalogue's ``search`` entry of the
+family with the task's own ``search`` entry over it. The defaults were chosen by measurement
+(``benchmarks/defaults.py``, docs/optimization.md): on these low-dimensional latent spaces a
+batch of uniform codes, the best of them scored again on several episodes, finds the basin, and
+CMA-ES, whose step size adapts, refines it; PGPE from the box's centre stays in the first basin
+it meets, and its fixed spread keeps sampling across the edges of narrow ridges.
+
+The warm start: ``warm_start`` codes drawn uniformly from the latent env's action space are
+scored on one episode each, in one batched rollout; the ``warm_top`` best are scored again on
+``warm_episodes`` episodes each, and the best mean is where the search starts. Every one of those
+episodes counts in the env steps used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from ..catalogue import TaskSpec
+    from ..gym_family import GymFamily
+
+ALGOS = ("pgpe", "cma", "ppo", "sac")
+#: algorithms that start from a point, and so can be warm-started
+STARTED = ("pgpe", "cma")
+SETTINGS = ("default", "paper")
+SettingsName = Literal["default", "paper"]
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """How ``optimize`` searches a latent task (see the module docstring).
+
+    ``popsize`` codes per generation (PGPE, CMA-ES; SB3 takes ``generations x popsize`` steps),
+    ``std_init`` the initial spread in the normalised action space; ``center_lr``, ``std_lr`` and
+    ``center_lr_final`` are PGPE's (:class:`latent_envs.optim.PGPE`).
+    """
+
+    algo: str = "pgpe"
+    popsize: int = 10
+    std_init: float = 0.3
+    generations: int = 200
+    center_lr: float = 0.1
+    std_lr: float = 0.1
+    center_lr_final: float = 1.0
+    warm_start: int = 0
+    warm_top: int = 0
+    warm_episodes: int = 1
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
+        for name, low in (("popsize", 2), ("generations", 1), ("warm_start", 0), ("warm_top", 0),
+                          ("warm_episodes", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        for name in ("std_init", "center_lr", "std_lr", "center_lr_final"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < value < float("inf"):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if self.warm_top > self.warm_start:
+            raise ValueError(f"warm_top ({self.warm_top}) cannot exceed warm_start ({self.warm_start})")
+        if self.warm_start and self.algo not in STARTED:
+            raise ValueError(f"a warm start needs a search with a starting point ({', '.join(STARTED)}), "
+                             f"not {self.algo}")
+
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any], where: str) -> SearchSettings:
+        """Settings from a catalogue entry; unknown keys are refused, naming ``where``."""
+        unknown = set(raw) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"{where}: unknown search settings {sorted(unknown)}")
+        return cls(**raw)
+
+    def replace(self, **changes: Any) -> SearchSettings:
+        """A copy with ``changes``; a warm start is dropped when the algorithm cannot start from a point."""
+        if "algo" in changes and changes["algo"] not in STARTED and "warm_start" not in changes:
+            changes.update(warm_start=0, warm_top=0)
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def pgpe(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`latent_envs.optim.PGPE` (``generations`` included)."""
+        return {"popsize": self.popsize, "std_init": self.std_init, "center_lr": self.center_lr,
+                "std_lr": self.std_lr, "center_lr_final": self.center_lr_final, "generations": self.generations}
+
+    @property
+    def warm_start_episodes(self) -> int:
+        """Episodes the warm start runs."""
+        return self.warm_start + self.warm_top * self.warm_episodes
+
+
+#: the default search of an env outside the catalogue (a :class:`~latent_envs.gym_family.GymFamily`)
+GENERIC_SEARCH = SearchSettings(algo="cma", popsize=8, std_init=0.15, generations=50, warm_start=200, warm_top=10,
+                                warm_episodes=10)
+
+
+def search_settings(task: TaskSpec | GymFamily, name: SettingsName = "default") -> SearchSettings:
+    """The ``"default"`` or ``"paper"`` settings of a catalogue task's latent twin, or of a
+    :class:`~latent_envs.gym_family.GymFamily`'s env (its ``pgpe`` entry is its paper-like setting)."""
+    from ..catalogue import load_family
+    from ..gym_family import GymFamily
+
+    if name not in SETTINGS:
+        raise ValueError(f"unknown settings {name!r}; known: {', '.join(SETTINGS)}")
+    if isinstance(task, GymFamily):
+        return SearchSettings(algo="pgpe", **task.pgpe) if name == "paper" else GENERIC_SEARCH
+    family = load_family(task.family)
+    if name == "paper":
+        return SearchSettings.from_mapping({"algo": "pgpe", **family.pgpe}, f"tasks/{family.name}.json pgpe")
+    return SearchSettings.from_mapping(task.search, f"tasks/{family.name}.json search of {task.id}")
