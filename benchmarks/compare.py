@@ -3,8 +3,9 @@
 Methods, on each task, at the budget of the family's Latent PGPE (generations x popsize x horizon):
 
 - ``latent-pgpe``: Latent PGPE on the task's bundled decoder with the paper's settings
-  (``latent-envs optimize``); ``latent-pgpe@<decoder>`` on another decoder (the latent
-  dimension's effect);
+  (``latent-envs optimize --settings paper``); ``latent-pgpe@<decoder>`` on another decoder (the
+  latent dimension's effect); ``latent-default``: the package's default search of the task
+  (``latent-envs optimize``: a warm start, then CMA-ES, at its own budget);
 - ``parameter-pgpe``: the same PGPE on the weights of a Medium policy, started at one U[-1, 1) policy;
 - ``ppo``, ``sac``, ``td3``, ``ddpg``: Stable-Baselines3 on the plain task env, Medium-shaped
   networks (ELU), the paper's hyper-parameters (appendix "Baseline Hyperparameters").
@@ -38,12 +39,12 @@ import torch
 import latent_envs
 from latent_envs._io import atomic_write
 from latent_envs.distributed import connect, parse_seeds
-from latent_envs.optim import PAPER_SETTINGS, PGPE
+from latent_envs.optim import PAPER_SETTINGS, PGPE, search_settings
 from latent_envs.optimize import EVAL_SEED, optimize
 
 PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0",
                "ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0")
-METHODS = ("latent-pgpe", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
+METHODS = ("latent-pgpe", "latent-default", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
 CURVE_EPISODES, FINAL_EPISODES, CURVE_POINTS = 10, 100, 50
 Curve = list[tuple[int, float]]
 
@@ -66,11 +67,12 @@ def _returns(task: str, params: np.ndarray, policy: latent_envs.MLPPolicyFamily,
 
 
 # -- the methods: each returns (curve, final returns, env steps used) -----------------------------
-def latent_pgpe(task: str, seed: int, folder: Path, scale: float, decoder: str | None = None,
-                ) -> tuple[Curve, list[float], int]:
-    result = optimize(latent_envs.find_task(task).latent_env_id, decoder, "pgpe", generations(task, scale), seed,
-                      folder, final_episodes=FINAL_EPISODES, curve_episodes=CURVE_EPISODES, progress=False,
-                      overwrite=True)
+def latent_search(task: str, seed: int, folder: Path, scale: float, decoder: str | None = None,
+                  settings: str = "paper") -> tuple[Curve, list[float], int]:
+    planned = search_settings(latent_envs.find_task(task), settings).generations
+    result = optimize(latent_envs.find_task(task).latent_env_id, decoder, generations=max(1, round(planned * scale)),
+                      seed=seed, out=folder, final_episodes=FINAL_EPISODES, curve_episodes=CURVE_EPISODES,
+                      progress=False, overwrite=True, settings=settings)
     curve = [(int(row["env_steps"]), float(row["solution_return"])) for row in result.curve]
     return curve, result.final_returns.tolist(), result.env_steps
 
@@ -159,8 +161,9 @@ def method(name: str) -> Method:
     """The run function of a method name (see the module docstring)."""
     if name.startswith("latent-pgpe@"):
         decoder = name.partition("@")[2]
-        return lambda task, seed, folder, scale: latent_pgpe(task, seed, folder, scale, decoder)
-    runs = {"latent-pgpe": latent_pgpe, "parameter-pgpe": parameter_pgpe}
+        return lambda task, seed, folder, scale: latent_search(task, seed, folder, scale, decoder)
+    runs: dict[str, Method] = {"latent-pgpe": latent_search, "parameter-pgpe": parameter_pgpe,
+                               "latent-default": lambda *a: latent_search(*a, settings="default")}
     if name in runs:
         return runs[name]
     if name in ("ppo", "sac", "td3", "ddpg"):

@@ -8,7 +8,7 @@ are read, not run again, so the benchmark resumes where it stopped. A solution i
 card's ``recovery.bounds``); beside it, the decoder's own recovery (the best code of its grid, on
 its one episode) and a fairer ceiling for tasks with random starts: the grid's five best codes
 scored again on 100 fresh episodes, the best of their means (cached in
-``OUT/<settings>/ceiling-<task>.json``).
+``OUT/ceiling-<task>.json``).
 
     python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--settings paper] [--warm-start N]
     python benchmarks/defaults.py --out runs/defaults --table   # only read finished runs
@@ -36,20 +36,28 @@ TOP = 5  #: grid codes scored again for the ceiling
 
 
 def ceiling(task: str, decoder: str | None, cache: Path) -> float:
-    """The best 100-episode mean return of the decoder grid's :data:`TOP` best single-episode codes."""
+    """The best 100-episode mean return of the decoder grid's :data:`TOP` best single-episode codes.
+
+    The grid is rolled out once for every task of the decoder's family (one batched evaluation
+    scores them all); each task's ceiling is cached beside ``cache``, as ``ceiling-<Task>.json``.
+    """
     if cache.exists():
         return json.loads(cache.read_text())["ceiling"]
-    if decoder is None:
+    catalogue = decoder is None
+    if catalogue:
         decoder, task = gym.spec(task).kwargs["decoder"], latent_envs.find_task(gym.spec(task).kwargs["env"]).id
     dec = latent_envs.load_decoder(decoder)
+    tasks = list(dec.card["recovery"]["bounds"]) if catalogue else [task]
     box, seed = dec.card["recovery"]["box"], dec.card["recovery"]["episode_seed"]  # the recovery's grid and episodes
     codes = latent_grid(dec, box, seed)
-    once = latent_envs.evaluate(task, dec.decode(codes), policy=dec.family, seed=seed).returns[task][:, 0]
-    best = codes[np.argsort(-once, kind="stable")[:TOP]]
-    value = float(latent_envs.evaluate(task, dec.decode(best), policy=dec.family, episodes=100,
-                                       seed=EVAL_SEED).returns[task].mean(axis=1).max())
-    atomic_write(cache, lambda tmp: Path(tmp).write_text(json.dumps({"ceiling": value})))
-    return value
+    once = latent_envs.evaluate(tasks, dec.decode(codes), policy=dec.family, seed=seed).returns
+    for name in tasks:
+        best = codes[np.argsort(-once[name][:, 0], kind="stable")[:TOP]]
+        value = float(latent_envs.evaluate(name, dec.decode(best), policy=dec.family, episodes=100,
+                                           seed=EVAL_SEED).returns[name].mean(axis=1).max())
+        path = cache.with_name(f"ceiling-Latent{name.removesuffix('-v0')}.json") if catalogue else cache
+        atomic_write(path, lambda tmp, v=value: Path(tmp).write_text(json.dumps({"ceiling": v})))
+    return json.loads(cache.read_text())["ceiling"]
 
 
 def bounds(task: str, decoder: str | None) -> tuple[float, float, float]:
@@ -87,7 +95,7 @@ def main() -> None:
         scores = (np.array(finals) - lb) / (ub - lb)
         shown = f"{scores.mean():.2f} +- {scores.std():.2f}" if scores.size else "-"
         name = task.removeprefix("latent_envs/").removesuffix("-v0")
-        cache = root / f"ceiling-{name}.json"
+        cache = Path(args.out) / f"ceiling-{name}.json"  # the decoder's, whatever the search
         top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or not args.table else None
         shown_top = f"{top:.2f}" if top is not None else "-"
         print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {(scores >= TARGET).sum()} | {recovery:.2f} | "

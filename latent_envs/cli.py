@@ -366,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
         "grid",
         help="optimize runs of tasks x algorithms x seeds on Ray, resumable",
         description="Run latent-envs optimize for every task, algorithm and seed, one Ray task each (a local "
-        "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<algo>-seed<seed> of "
+        "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<search>-seed<seed> of "
         "--out. Run again, it skips the finished runs and starts the unfinished ones afresh.",
     )
     grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins), "
