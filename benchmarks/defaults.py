@@ -79,6 +79,8 @@ def main() -> None:
     parser.add_argument("--out", default="runs/defaults", help="one grid folder per variant")
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
     parser.add_argument("--table", action="store_true", help="read finished runs only")
+    parser.add_argument("--no-ceiling", action="store_true",
+                        help="skip the ceiling (it rolls out the decoder's whole grid: HalfCheetah's takes an hour)")
     args = parser.parse_args()
     root = Path(args.out) / (args.settings + (f"-warm{args.warm_start}" if args.warm_start is not None else ""))
     runs = {task: [GridRun(task, None, s, decoder=args.decoder, warm_start=args.warm_start, settings=args.settings)
@@ -96,7 +98,8 @@ def main() -> None:
         shown = f"{scores.mean():.2f} +- {scores.std():.2f}" if scores.size else "-"
         name = task.removeprefix("latent_envs/").removesuffix("-v0")
         cache = Path(args.out) / f"ceiling-{name}.json"  # the decoder's, whatever the search
-        top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or not args.table else None
+        compute = not (args.table or args.no_ceiling)
+        top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or compute else None
         shown_top = f"{top:.2f}" if top is not None else "-"
         print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {(scores >= TARGET).sum()} | {recovery:.2f} | "
               f"{shown_top} |", flush=True)
