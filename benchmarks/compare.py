@@ -214,16 +214,18 @@ def run(tasks: list[str], names: list[str], seeds: list[int], out: Path, scale: 
 
 
 # -- the report --------------------------------------------------------------------------------------
-def _load(out: Path, task: str) -> dict[str, list[dict]]:
-    runs: dict[str, list[dict]] = {}
+def _load(out: Path, task: str, methods: list[str]) -> dict[str, list[dict]]:
+    runs: dict[str, list[dict]] = {name: [] for name in methods}
     for path in sorted((out / task).glob("*.json")):
         record = json.loads(path.read_text())
-        runs.setdefault(record["method"], []).append(record)
-    return runs
+        if record["method"] in runs:
+            runs[record["method"]].append(record)
+    return {name: records for name, records in runs.items() if records}
 
 
-def report(out: Path, folder: Path, tasks: list[str]) -> None:
-    """One learning-curve PNG per task and a markdown table of the finished runs, into ``folder``."""
+def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> None:
+    """One learning-curve PNG per task and a markdown table of the finished runs of ``methods``
+    (in that order), into ``folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -234,7 +236,7 @@ def report(out: Path, folder: Path, tasks: list[str]) -> None:
     rows = ["| task | method | seeds | final return | success | median steps to threshold |",
             "|---|---|---:|---:|---:|---:|"]
     for task in tasks:
-        runs = _load(out, task)
+        runs = _load(out, task, methods)
         if not runs:
             continue
         threshold = gym.spec(latent_envs.find_task(task).env_id).reward_threshold
@@ -275,11 +277,12 @@ def main() -> None:
     parser.add_argument("--scale", type=float, default=1.0, help="budget factor (1: the paper's; small for a check)")
     parser.add_argument("--address", help="an existing Ray cluster (default: a local Ray)")
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
-    parser.add_argument("--report", help="write the figures and table of the finished runs into this folder")
+    parser.add_argument("--report", help="write the figures and table of the finished runs of --methods into this "
+                        "folder")
     args = parser.parse_args()
     out = Path(args.out)
     if args.report:
-        report(out, Path(args.report), args.tasks)
+        report(out, Path(args.report), args.tasks, args.methods)
     else:
         run(args.tasks, args.methods, parse_seeds(args.seeds), out, args.scale, args.address, args.num_cpus)
 

@@ -5,10 +5,11 @@ search, 100 final episodes; ``--settings paper``: the paper's Latent PGPE), one 
 :func:`latent_envs.distributed.run_grid` grid in ``OUT/<settings>[-warm<N>]/``; finished runs
 are read, not run again, so the benchmark resumes where it stopped. A solution is scored by its
 **normalised return**, ``(R - lb_D) / (ub_D - lb_D)`` with the decoder's dataset bounds (its
-card's ``recovery.bounds``); beside it, the decoder's own recovery (the best code of its grid, on
-its one episode) and a fairer ceiling for tasks with random starts: the grid's five best codes
-scored again on 100 fresh episodes, the best of their means (cached in
-``OUT/ceiling-<task>.json``).
+card's ``recovery.bounds``), against a target: :data:`TARGET`, or the recovery less
+:data:`SLACK` where the recovery is below :data:`TARGET`. Beside it, the decoder's own recovery
+(the best code of its grid, on its one episode) and a fairer ceiling for tasks with random
+starts: the grid's five best codes scored again on 100 fresh episodes, the best of their means
+(cached in ``OUT/ceiling-<task>.json``).
 
     python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--settings paper] [--warm-start N]
     python benchmarks/defaults.py --out runs/defaults --table   # only read finished runs
@@ -31,7 +32,8 @@ from latent_envs.latent_space import latent_grid
 from latent_envs.optim import SETTINGS
 from latent_envs.optimize import EVAL_SEED
 
-TARGET = 0.9  #: normalised return a run must reach
+TARGET = 0.9  #: normalised return a run must reach, where the decoder's recovery reaches it
+SLACK = 0.05  #: elsewhere, a run must come this close to the recovery
 TOP = 5  #: grid codes scored again for the ceiling
 
 
@@ -87,23 +89,23 @@ def main() -> None:
                    for s in range(args.seeds)] for task in args.tasks}
     if not args.table:
         run_grid([r for rs in runs.values() for r in rs], root, num_cpus=args.num_cpus)
-    print(f"| latent task | seeds | normalised return | seeds >= {TARGET} | decoder recovery | "
+    print(f"| latent task | seeds | normalised return | median | target | seeds >= target | decoder recovery | "
           f"best of {TOP} grid codes, 100 episodes |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for task, task_runs in runs.items():
         lb, ub, recovery = bounds(task, args.decoder)
+        target = TARGET if recovery >= TARGET else recovery - SLACK
         summaries = [root / run.name / "summary.json" for run in task_runs]
         finals = [json.loads(path.read_text())["final_return_mean"] for path in summaries if path.exists()]
         scores = (np.array(finals) - lb) / (ub - lb)
-        shown = f"{scores.mean():.2f} +- {scores.std():.2f}" if scores.size else "-"
+        shown = f"{scores.mean():.2f} +- {scores.std():.2f} | {np.median(scores):.2f}" if scores.size else "- | -"
         name = task.removeprefix("latent_envs/").removesuffix("-v0")
         cache = Path(args.out) / f"ceiling-{name}.json"  # the decoder's, whatever the search
         compute = not (args.table or args.no_ceiling)
         top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or compute else None
         shown_top = f"{top:.2f}" if top is not None else "-"
-        print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {(scores >= TARGET).sum()} | {recovery:.2f} | "
-              f"{shown_top} |", flush=True)
-
+        print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {target:.2f} | {(scores >= target).sum()} | "
+              f"{recovery:.2f} | {shown_top} |", flush=True)
 
 if __name__ == "__main__":
     main()

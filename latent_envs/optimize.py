@@ -161,7 +161,8 @@ def optimize(
         _check_video(Path(video), task_id, make_env)
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device, **kwargs).unwrapped
     # the search's and the warm start's episode seeds stay below EVAL_SEED
-    seed_limit = EVAL_SEED - envs.num_envs * envs.episodes - settings.warm_start_episodes
+    seed_limit = (EVAL_SEED - settings.restarts - envs.num_envs * envs.episodes - settings.warm_start_episodes
+                  - settings.selection_episodes)
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
         raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
     seed = int(seed)
@@ -193,12 +194,15 @@ def optimize(
         if video is not None:
             writable_folder(Path(video).parent, "the --video folder")
         start = time.perf_counter()
-        bar = tqdm(total=generations, desc=f"{algo} on {task_id}", unit="gen",
+        total = generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
+        bar = tqdm(total=total, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         try:
-            start_at = _warm_start(envs, settings, seed, record) if warm_start else None
+            starts = _warm_start(envs, settings, seed, record) if warm_start else [None]
             runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-            solution = runner(algo, envs, settings, seed, record, start_at)
+            solutions = [runner(algo, envs, settings, seed + r, record, start)
+                         for r, start in enumerate(starts[:1 + settings.restarts])]
+            solution = _select(envs, settings, solutions, seed, record) if settings.restarts else solutions[0]
         finally:
             bar.close()
         final = score(solution, final_episodes, EVAL_SEED)
@@ -228,7 +232,8 @@ def _settings(settings: SettingsName | SearchSettings, task: Any, algo: str | No
         if warm_start and (algo or base.algo) not in STARTED:
             raise ValueError(f"warm_start needs a search with a starting point ({', '.join(STARTED)}), "
                              f"not {algo or base.algo}")
-        changes.update(warm_start=warm_start, warm_top=min(base.warm_top, warm_start))
+        top = min(base.warm_top, warm_start)
+        changes.update(warm_start=warm_start, warm_top=top, restarts=min(base.restarts, max(top - 1, 0)))
     return base.replace(**changes)
 
 
@@ -240,24 +245,39 @@ def _steps(info: dict[str, Any]) -> int:
     return int(info["final_info"]["episode_lengths"].sum())
 
 
-def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record) -> np.ndarray:
-    """The warm start's best action (code): ``warm_start`` uniform ones scored on one episode
-    each, from seeds after the search's first generation's, then the ``warm_top`` best on
-    ``warm_episodes`` episodes each, from the seeds after those; one generation of the curve."""
+def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record) -> list[np.ndarray]:
+    """The warm start's best actions (codes), best first: ``warm_start`` uniform ones scored on
+    one episode each, from seeds after the search's first generation's, then the ``warm_top`` best
+    on ``warm_episodes`` episodes each, from the seeds after those, ranked by that mean (without
+    ``warm_top``, the one best); one generation of the curve."""
     space, n, task = envs.single_action_space, settings.warm_start, envs.task_id
     actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
     first = seed + envs.num_envs * envs.episodes
     result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1)
     rewards = result.returns[task][:, 0]
     steps = int(result.lengths[task].sum())
-    best = actions[int(np.argmax(rewards))]
+    ranked = actions[[int(np.argmax(rewards))]]
     if settings.warm_top:
         top = np.argsort(-rewards, kind="stable")[:settings.warm_top]
         again = envs.evaluate_codes(envs.latent_code(actions[top]),
                                     first + n + settings.warm_episodes * np.arange(len(top)), settings.warm_episodes)
         steps += int(again.lengths[task].sum())
-        best = actions[top[int(np.argmax(again.returns[task].mean(axis=1)))]]
-    record(rewards, steps, best)
+        ranked = actions[top[np.argsort(-again.returns[task].mean(axis=1), kind="stable")]]
+    record(rewards, steps, ranked[0])
+    return list(ranked)
+
+
+def _select(envs: LatentVectorEnv, settings: SearchSettings, solutions: list[np.ndarray], seed: int,
+            record: Record) -> np.ndarray:
+    """The best of the restarts' ``solutions``, each scored on ``warm_episodes`` episodes from the
+    seeds after the warm start's; one generation of the curve."""
+    space, task, k = envs.single_action_space, envs.task_id, settings.warm_episodes
+    actions = np.clip(np.asarray(solutions, dtype=np.float32), space.low, space.high)
+    first = seed + envs.num_envs * envs.episodes + settings.warm_start_episodes
+    result = envs.evaluate_codes(envs.latent_code(actions), first + k * np.arange(len(actions)), k)
+    means = result.returns[task].mean(axis=1)
+    best = solutions[int(np.argmax(means))]
+    record(means, int(result.lengths[task].sum()), best)
     return best
 
 

@@ -376,3 +376,28 @@ def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_pa
     rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
     assert [int(r["generation"]) for r in rows] == [0, 1, 2]  # the warm start, then the generations
     assert optimize(algo="ppo", generations=1, out=tmp_path / "ppo", final_episodes=1).settings.warm_start == 0
+
+
+def test_restarts_search_from_the_next_best_warm_codes_and_keep_the_best_solution(tmp_path, monkeypatch):
+    import latent_envs.optimize as module
+
+    calls = []
+    cma = module._cma
+    monkeypatch.setattr(module, "_cma", lambda *a: calls.append((a[3], a[-1])) or cma(*a))
+    chosen = []
+    select = module._select
+    monkeypatch.setattr(module, "_select", lambda *a: chosen.append(a[2]) or select(*a))
+    settings = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=2, warm_start=12, warm_top=3,
+                              warm_episodes=2, restarts=2)
+    result = optimize(seed=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0, settings=settings)
+    assert [seed for seed, _ in calls] == [3, 4, 5]  # one search per start, each seeded on its own
+    assert len({tuple(start) for _, start in calls}) == 3
+    # 1 warm start + 3 x 2 generations + the choice of the best solution
+    assert [int(row["generation"]) for row in result.curve] == list(range(8))
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=4).unwrapped
+    solutions = np.clip(np.asarray(chosen[0], dtype=np.float32), -1, 1)
+    scores = envs.evaluate_codes(envs.latent_code(solutions), 3 + 4 + 12 + 3 * 2 + 2 * np.arange(3), 2)
+    best = int(np.argmax(scores.returns["MountainCarStandard-v0"].mean(axis=1)))
+    np.testing.assert_array_equal(result.action, np.clip(np.float32(chosen[0][best]), -1, 1))
+    with pytest.raises(ValueError, match=r"2 restarts need a start each: warm_top >= 3, got 2"):
+        settings.replace(warm_top=2)

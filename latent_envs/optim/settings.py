@@ -12,8 +12,10 @@ it meets, and its fixed spread keeps sampling across the edges of narrow ridges.
 
 The warm start: ``warm_start`` codes drawn uniformly from the latent env's action space are
 scored on one episode each, in one batched rollout; the ``warm_top`` best are scored again on
-``warm_episodes`` episodes each, and the best mean is where the search starts. Every one of those
-episodes counts in the env steps used.
+``warm_episodes`` episodes each, and the best mean is where the search starts. With ``restarts``
+the search runs ``1 + restarts`` times, each from the next of those codes (best first, seeds
+``seed + r``), and the solution of each is scored on ``warm_episodes`` episodes: the best is the
+result. Every one of those episodes counts in the env steps used.
 """
 
 from __future__ import annotations
@@ -53,12 +55,13 @@ class SearchSettings:
     warm_start: int = 0
     warm_top: int = 0
     warm_episodes: int = 1
+    restarts: int = 0
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, low in (("popsize", 2), ("generations", 1), ("warm_start", 0), ("warm_top", 0),
-                          ("warm_episodes", 1)):
+                          ("warm_episodes", 1), ("restarts", 0)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -68,6 +71,9 @@ class SearchSettings:
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         if self.warm_top > self.warm_start:
             raise ValueError(f"warm_top ({self.warm_top}) cannot exceed warm_start ({self.warm_start})")
+        if self.restarts and self.warm_top < self.restarts + 1:
+            raise ValueError(f"{self.restarts} restarts need a start each: warm_top >= {self.restarts + 1}, "
+                             f"got {self.warm_top}")
         if self.warm_start and self.algo not in STARTED:
             raise ValueError(f"a warm start needs a search with a starting point ({', '.join(STARTED)}), "
                              f"not {self.algo}")
@@ -83,7 +89,7 @@ class SearchSettings:
     def replace(self, **changes: Any) -> SearchSettings:
         """A copy with ``changes``; a warm start is dropped when the algorithm cannot start from a point."""
         if "algo" in changes and changes["algo"] not in STARTED and "warm_start" not in changes:
-            changes.update(warm_start=0, warm_top=0)
+            changes.update(warm_start=0, warm_top=0, restarts=0)
         return dataclasses.replace(self, **changes)
 
     @property
@@ -96,6 +102,11 @@ class SearchSettings:
     def warm_start_episodes(self) -> int:
         """Episodes the warm start runs."""
         return self.warm_start + self.warm_top * self.warm_episodes
+
+    @property
+    def selection_episodes(self) -> int:
+        """Episodes that choose among the restarts' solutions (none without restarts)."""
+        return (self.restarts + 1) * self.warm_episodes if self.restarts else 0
 
 
 #: the default search of an env outside the catalogue (a :class:`~latent_envs.gym_family.GymFamily`)
