@@ -52,7 +52,6 @@ from .optim import PGPE
 from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
 from .policies import MLPPolicyFamily
 
-__all__ = ["ALGOS", "EVAL_SEED", "OptimizeResult", "optimize"]
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 #: evaluation episodes start from seeds at and above this; the latent envs draw training seeds below it
 EVAL_SEED = 2**31
