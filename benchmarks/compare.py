@@ -16,8 +16,9 @@ deterministic policy), and a final return on 100 episodes (seeds from 2^31). Eac
 task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json``, atomically; finished runs are
 skipped, so the benchmark resumes (a run killed mid-way starts again). The figures and the table
 come from the finished runs: per task, mean and 95% confidence interval over seeds (stratified
-bootstrap of ``rliable``) of the curves, interpolated on a common grid of env steps and extended
-at their final value (as the paper does); the table gives the final return, the success rate
+bootstrap of ``rliable``) of the curves, interpolated on a common grid of env steps from the
+step at which every run has its first point (after a warm start) and extended at their final
+value (as the paper does); the table gives the final return, the success rate
 (where the task sets a threshold) and the median env steps to the threshold.
 
     python benchmarks/compare.py --tasks MountainCarStandard-v0 --methods latent-pgpe ppo --seeds 0-2
@@ -243,10 +244,12 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
         grid = np.linspace(0, max(r["env_steps"] for rs in runs.values() for r in rs), 101)
         fig, ax = plt.subplots(figsize=(6, 4))
         for name, records in runs.items():
-            curves = np.array([np.interp(grid, *np.array(r["curve"]).T) for r in records])  # flat beyond the ends
+            # from every run's first point (a warm start's steps come before it) on, flat beyond its last
+            started = grid >= max(r["curve"][0][0] for r in records)
+            curves = np.array([np.interp(grid[started], *np.array(r["curve"]).T) for r in records])
             point, interval = rly.get_interval_estimates({name: curves}, lambda x: np.mean(x, axis=0), reps=2000)
-            ax.plot(grid, point[name], label=f"{name} ({len(records)})")
-            ax.fill_between(grid, interval[name][0], interval[name][1], alpha=0.2)
+            ax.plot(grid[started], point[name], label=f"{name} ({len(records)})")
+            ax.fill_between(grid[started], interval[name][0], interval[name][1], alpha=0.2)
             finals = np.array([np.mean(r["final_returns"]) for r in records])
             success, steps = "-", "-"
             if threshold is not None:
