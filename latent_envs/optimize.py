@@ -49,7 +49,7 @@ from .envs import LATENT_ID
 from .gym_family import GymFamily
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PGPE
-from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
+from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, check_integer, search_settings
 from .policies import MLPPolicyFamily
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
@@ -152,9 +152,8 @@ def optimize(
         def make_env() -> gym.Env:
             return gym_family.make_env(render_mode="rgb_array")
     settings = _settings(settings, task, algo, generations, warm_start)
-    for label, value, low in (("final_episodes", final_episodes, 1), ("curve_episodes", curve_episodes, 0)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < low:
-            raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
+    check_integer("final_episodes", final_episodes, 1)
+    check_integer("curve_episodes", curve_episodes, 0)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
     if video is not None:
         _check_video(Path(video), task_id, make_env)
@@ -226,8 +225,7 @@ def _settings(settings: SettingsName | SearchSettings, task: Any, algo: str | No
     if generations is not None:
         changes["generations"] = generations
     if warm_start is not None:
-        if not isinstance(warm_start, int) or isinstance(warm_start, bool) or warm_start < 0:
-            raise ValueError(f"warm_start must be an integer >= 0, got {warm_start!r}")
+        check_integer("warm_start", warm_start, 0)
         if warm_start and (algo or base.algo) not in STARTED:
             raise ValueError(f"warm_start needs a search with a starting point ({', '.join(STARTED)}), "
                              f"not {algo or base.algo}")
