@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_integer
 from ._io import atomic_write
 from .device import Device, resolve_device
 from .gym_family import GymFamily
@@ -103,10 +104,8 @@ def check_recipe(n: int, keep: float, k: int) -> None:
     """A ValueError unless ``n`` policies, a kept fraction ``keep`` and ``k`` neighbours make a dataset."""
     if not 0 < keep <= 1:
         raise ValueError(f"keep must be in (0, 1], got {keep}")
-    if not isinstance(k, int) or k < 1:
-        raise ValueError(f"k must be a positive integer, got {k!r}")
-    if not isinstance(n, int) or n <= k:
-        raise ValueError(f"n must be an integer above k = {k}, got {n!r}")
+    check_integer("k", k)
+    check_integer("n", n, k + 1)
 
 
 def generate_dataset(

@@ -37,10 +37,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._checks import check_integer
 from ._io import atomic_write, writable_folder
 from .catalogue import NAMESPACE
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
-from .engine import Evaluation, _ByTask, _check_count, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
+from .engine import Evaluation, _ByTask, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
 from .optim.settings import ALGOS, SETTINGS
 from .optimize import OUTPUTS, _latent_id, optimize
 from .policies import MLPPolicyFamily, policy_family
@@ -65,7 +66,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> ModuleTy
     if address is not None and num_cpus is not None:
         raise ValueError("num_cpus is for a local Ray; a cluster at an address has its own CPUs")
     if num_cpus is not None:
-        _check_count("num_cpus", num_cpus)
+        check_integer("num_cpus", num_cpus)
     try:
         ray.init(address=address, num_cpus=num_cpus, include_dashboard=False)
     except ConnectionError as error:
@@ -135,8 +136,7 @@ class PolicyRecipe:
         if (indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu")
                 or (indices.size and indices.min() < 0)):
             raise ValueError(f"indices must be a sequence of non-negative integers, got {self.indices!r}")
-        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        object.__setattr__(self, "seed", check_integer("seed", self.seed, 0))
         object.__setattr__(self, "indices", indices.astype(np.int64))
         self.policy_family  # noqa: B018 - a ValueError for an unknown family or size
 
@@ -186,9 +186,9 @@ def evaluate_sharded(
     """
     compiled = _resolve_tasks(tasks)
     family = compiled[0].spec.family
-    _check_count("episodes", episodes)
+    check_integer("episodes", episodes)
     if shards is not None:
-        _check_count("shards", shards)
+        check_integer("shards", shards)
     if isinstance(policies, PolicyDataset):
         policies = PolicyRecipe.of(policies)
     if isinstance(policies, PolicyRecipe):
@@ -266,7 +266,7 @@ def generate_dataset_sharded(
     check_recipe(n, keep, k)
     fam = policy_family(family, size)
     if shards is not None:
-        _check_count("shards", shards)
+        check_integer("shards", shards)
     ray = connect(address, num_cpus)
     start = time.perf_counter()
     row_bytes = 4 * len(probe_states(family)) * fam.action_dim
@@ -312,9 +312,7 @@ class GridRun:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         if self.settings not in SETTINGS:
             raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS)}")
-        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "seed", check_integer("seed", self.seed, 0))
 
     @property
     def name(self) -> str:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._checks import check_integer
 from ._io import read_rows
 from .catalogue import NAMESPACE, load_family, parse_task_id
 from .device import Device, resolve_device
@@ -174,10 +175,10 @@ def evaluate(
     n_policies = int(policies.shape[0])
     if n_policies == 0:
         raise ValueError("no policies to evaluate (N = 0)")
-    _check_count("episodes", episodes)
+    check_integer("episodes", episodes)
     for name, value in (("chunk_size", chunk_size), ("threads", threads)):
         if value is not None:
-            _check_count(name, value)
+            check_integer(name, value)
     starts = episode_seeds(seed, n_policies, episodes)
     policy_fam.check(policies)  # a pass over every row: after the cheap checks
     total = n_policies * episodes
@@ -219,9 +220,9 @@ def _evaluate_gym(tasks: str | Sequence[str], policies: np.ndarray | torch.Tenso
         raise ValueError(f"{policy!r} has one task, its env {env_id!r}; got tasks {ids}")
     if not hasattr(policies, "shape") or len(policies.shape) != 2 or policies.shape[0] == 0:
         raise ValueError(f"policies must be an (N, P) array with N >= 1, got shape {getattr(policies, 'shape', None)}")
-    _check_count("episodes", episodes)
+    check_integer("episodes", episodes)
     if num_envs is not None:
-        _check_count("chunk_size", num_envs)
+        check_integer("chunk_size", num_envs)
     n = int(policies.shape[0])
     starts = episode_seeds(seed, n, episodes)
     policy.check(policies)
@@ -235,11 +236,6 @@ def _evaluate_gym(tasks: str | Sequence[str], policies: np.ndarray | torch.Tenso
         seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
         episodes=episodes,
     )
-
-
-def _check_count(name: str, value: object) -> None:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def episode_seeds(seed: int | Sequence[int] | np.ndarray, n: int, episodes: int) -> np.ndarray:

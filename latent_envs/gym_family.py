@@ -36,6 +36,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
+from ._checks import check_integer
+
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
 #: Latent PGPE settings of a family outside the catalogue: the paper's Reacher settings
@@ -117,8 +119,7 @@ class GymFamily:
             raise ValueError(f"{self.env_id}: the standardisation box must be finite, 1-D, with high > low")
         if self.action_low.ndim != 1 or self.action_low.shape != self.action_high.shape:
             raise ValueError(f"{self.env_id}: action_low and action_high must be 1-D of one length")
-        if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
-            raise ValueError(f"{self.env_id}: max_episode_steps must be a positive integer")
+        check_integer(f"{self.env_id}: max_episode_steps", self.max_episode_steps)
 
     @property
     def name(self) -> str:
@@ -196,8 +197,7 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     from .policies import policy_family
     from .vector_rollout import rollout
 
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    check_integer("seed", seed, 0)
     try:
         env = gym.make(env_id)
     except gym.error.Error as error:

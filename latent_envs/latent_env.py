@@ -82,6 +82,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ._checks import check_integer
 from .catalogue import find_task, load_family
 from .decoder import Decoder, list_pretrained, load_decoder
 from .device import Device, resolve_device
@@ -128,8 +129,7 @@ class _LatentProblem:
 
     def __init__(self, task: Task | None, decoder: Decoder, bundled: str | None, episodes: int, normalize_action: bool,
                  observation_space: spaces.Space, action_space: spaces.Space, env_name: str):
-        if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
-            raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+        check_integer("episodes", episodes)
         self.decoder = decoder
         self.bundled = bundled  # a bundled decoder pickles by name, any other by value
         family = self.decoder.family
@@ -353,8 +353,7 @@ class LatentVectorEnv(VectorEnv):
         self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True,
         render_mode: str | None = None, device: Device = "cpu",
     ):
-        if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        check_integer("num_envs", num_envs)
         if not isinstance(env, str):
             raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
         self.device = resolve_device(device)  #: where codes are decoded and the policy forward runs

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._checks import check_integer
 from ._io import atomic_write, run_lock, writable_folder
 from .catalogue import find_task, parse_task_id
 from .decoder import load_decoder
@@ -49,7 +50,7 @@ from .envs import LATENT_ID
 from .gym_family import GymFamily
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PGPE
-from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, check_integer, search_settings
+from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
 from .policies import MLPPolicyFamily
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
@@ -161,9 +162,7 @@ def optimize(
     # the search's and the warm start's episode seeds stay below EVAL_SEED
     seed_limit = (EVAL_SEED - settings.restarts - envs.num_envs * envs.episodes - settings.warm_start_episodes
                   - settings.selection_episodes)
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < seed_limit:
-        raise ValueError(f"seed must be an integer in [0, {seed_limit}), got {seed!r}")
-    seed = int(seed)
+    seed = check_integer("seed", seed, 0, seed_limit)
     dec = envs.decoder
     name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
     out = Path(out) if out is not None else Path("runs/optimize") / f"{task_id.removesuffix('-v0')}-{algo}-seed{seed}"

@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -343,6 +344,15 @@ def test_bad_search_settings_are_refused_by_name(bad, message):
         SearchSettings(**bad)
     with pytest.raises(ValueError, match=r"tasks/x.json: unknown search settings \['sigma'\]"):
         SearchSettings.from_mapping({"sigma": 1.0}, "tasks/x.json")
+
+
+def test_search_counts_may_be_numpy_integers_and_are_stored_as_python_ints():
+    settings = SearchSettings(popsize=np.int64(4), generations=np.int32(3))
+    assert type(settings.popsize) is int and type(settings.generations) is int
+    json.dumps(dataclasses.asdict(settings))  # summary.json holds them
+    for bad in (True, 3.0, "3"):
+        with pytest.raises(ValueError, match=f"generations must be a positive integer, got {bad!r}"):
+            SearchSettings(generations=bad)
 
 
 def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the_best_of_those(tmp_path, monkeypatch):

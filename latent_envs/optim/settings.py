@@ -25,6 +25,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
+from .._checks import check_integer
+
 if TYPE_CHECKING:
     from ..catalogue import TaskSpec
     from ..gym_family import GymFamily
@@ -34,12 +36,6 @@ ALGOS = ("pgpe", "cma", "ppo", "sac")
 STARTED = ("pgpe", "cma")
 SETTINGS = ("default", "paper")
 SettingsName = Literal["default", "paper"]
-
-
-def check_integer(name: str, value: object, low: int) -> None:
-    """A ValueError naming ``name`` unless ``value`` is an integer (not a bool) of at least ``low``."""
-    if not isinstance(value, int) or isinstance(value, bool) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -68,7 +64,7 @@ class SearchSettings:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, low in (("popsize", 2), ("generations", 1), ("warm_start", 0), ("warm_top", 0),
                           ("warm_episodes", 1), ("restarts", 0)):
-            check_integer(name, getattr(self, name), low)
+            object.__setattr__(self, name, check_integer(name, getattr(self, name), low))
         for name in ("std_init", "center_lr", "std_lr", "center_lr_final"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < value < float("inf"):
