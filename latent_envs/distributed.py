@@ -39,11 +39,12 @@ from tqdm.auto import tqdm
 
 from ._checks import check_integer
 from ._io import atomic_write, writable_folder
-from .catalogue import NAMESPACE
+from .catalogue import NAMESPACE, find_task
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
+from .decoder import load_decoder
 from .engine import Evaluation, _ByTask, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
-from .optim.settings import ALGOS, SETTINGS
-from .optimize import OUTPUTS, _latent_id, optimize
+from .optim.settings import ALGOS, SETTINGS, SearchSettings
+from .optimize import OUTPUTS, _latent_id, _settings, optimize
 from .policies import MLPPolicyFamily, policy_family
 from .probes import probe_states
 
@@ -375,7 +376,9 @@ def run_grid(
     A run's folder holds its settings (``run.json``, written first) and the outputs of
     :func:`~latent_envs.optimize.optimize`; it is finished when all of them are there. An
     unfinished run (killed mid-way, or failed) starts again from scratch. A folder that holds
-    another run's settings or outputs is refused before anything runs, unless ``overwrite``.
+    another run's settings or outputs is refused before anything runs, unless ``overwrite``; so
+    is a finished run whose settings' name now stands for other settings (``summary.json``
+    records what ran), as after an upgrade that changed a task's defaults.
     A run that fails is reported as such; the others go on. Ray starts only if a run is left.
     """
     names = [run.name for run in runs]
@@ -419,7 +422,28 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
     if not same and not overwrite:
         raise ValueError(f"{folder} holds another run (see its {RUN_SPEC} and outputs); use another grid "
                          "folder or pass overwrite (--overwrite)")
-    return same and len(outputs) == len(OUTPUTS)
+    if not same or len(outputs) < len(OUTPUTS):
+        return False
+    try:  # the settings a name stands for may have changed since (a new release's defaults)
+        ran = json.loads((folder / "summary.json").read_text()).get("settings", {})
+    except (OSError, ValueError):
+        ran = {}
+    now = asdict(_run_settings(run))
+    changed = [f"{k} {ran.get(k)!r} -> {v!r}" for k, v in now.items() if ran.get(k) != v]
+    if changed and not overwrite:
+        raise ValueError(f"{folder} ran with other search settings than {run.settings!r} gives now "
+                         f"({', '.join(changed)}); use another grid folder or pass overwrite (--overwrite)")
+    return not changed
+
+
+def _run_settings(run: GridRun) -> SearchSettings:
+    """The search settings ``run`` runs with now: its settings' name resolved for its task (or for
+    its decoder's env outside the catalogue), with its ``algo``, ``generations`` and ``warm_start``."""
+    if run.env_id.startswith(NAMESPACE):
+        task: Any = find_task(_latent_id(run.env_id)[1])
+    else:
+        task = load_decoder(_absolute(run.decoder)).family.spec
+    return _settings(run.settings, task, run.algo, run.generations, run.warm_start)
 
 
 def _absolute(decoder: str | None) -> str | None:

@@ -1,4 +1,5 @@
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -138,6 +139,20 @@ def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
     # other settings in the same folder: refused before anything runs
     with pytest.raises(ValueError, match="holds another run"):
         run_grid(grid(["MountainCarLeft-v0"], seeds=[0], generations=3, final_episodes=2, settings="paper"), out)
+
+
+def test_a_finished_run_whose_settings_name_now_means_other_settings_is_not_taken_as_finished(tmp_path):
+    out, runs = tmp_path / "grid", grid(["MountainCarStandard-v0"], seeds=[0], **TINY)
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]
+    summary = out / runs[0].name / "summary.json"
+    ran = json.loads(summary.read_text())
+    ran["settings"]["std_init"] = 0.25  # as if run under an older release's paper settings
+    summary.write_text(json.dumps(ran))
+    with pytest.raises(ValueError, match=r"ran with other search settings than 'paper' gives now "
+                                         r"\(std_init 0.25 -> 0.6\)"):
+        run_grid(runs, out, progress=False)
+    assert [o.status for o in run_grid(runs, out, progress=False, overwrite=True)] == ["finished"]
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["skipped"]
 
 
 def test_grid_runs_are_checked_before_anything_runs(tmp_path):
