@@ -1,15 +1,17 @@
 """Latent optimization with the package's defaults on every latent task, over seeds, on Ray.
 
 Each run is ``latent-envs optimize <latent id> --seed S`` (bundled decoder, the task's default
-search, 100 final episodes; ``--settings paper``: the paper's Latent PGPE), one Ray task of a
+search, 100 final episodes, no per-generation curve as only the final return is read;
+``--settings paper``: the paper's Latent PGPE), one Ray task of a
 :func:`latent_envs.distributed.run_grid` grid in ``OUT/<settings>[-warm<N>]/``; finished runs
 are read, not run again, so the benchmark resumes where it stopped. A solution is scored by its
 **normalised return**, ``(R - lb_D) / (ub_D - lb_D)`` with the decoder's dataset bounds (its
-card's ``recovery.bounds``), against a target: :data:`TARGET`, or the recovery less
-:data:`SLACK` where the recovery is below :data:`TARGET`. Beside it, the decoder's own recovery
-(the best code of its grid, on its one episode) and a fairer ceiling for tasks with random
-starts: the grid's five best codes scored again on 100 fresh episodes, the best of their means
-(cached in ``OUT/ceiling-<task>.json``).
+card's ``recovery.bounds``), beside two measures of what the decoder holds: its recovery (the
+best code of its grid, on that code's one episode) and the **ceiling**, the grid's five best codes
+scored again on 100 fresh episodes (the protocol that scores a solution), the best of their means
+(cached in ``OUT/ceiling-<task>.json``). The target is :data:`TARGET`, or :data:`SLACK` below the
+ceiling where the ceiling is below :data:`TARGET` (below the recovery where no ceiling was
+computed): one lucky episode of a grid code is no bar for a 100-episode mean.
 
     python benchmarks/defaults.py [--tasks ID ...] [--seeds 10] [--settings paper] [--warm-start N]
     python benchmarks/defaults.py --out runs/defaults --table   # only read finished runs
@@ -32,8 +34,8 @@ from latent_envs.latent_space import latent_grid
 from latent_envs.optim import SETTINGS
 from latent_envs.optimize import EVAL_SEED
 
-TARGET = 0.9  #: normalised return a run must reach, where the decoder's recovery reaches it
-SLACK = 0.05  #: elsewhere, a run must come this close to the recovery
+TARGET = 0.9  #: normalised return a run must reach, where the decoder's best codes reach it
+SLACK = 0.05  #: elsewhere, a run must come this close to them
 TOP = 5  #: grid codes scored again for the ceiling
 
 
@@ -85,7 +87,8 @@ def main() -> None:
                         help="skip the ceiling (it rolls out the decoder's whole grid: HalfCheetah's takes an hour)")
     args = parser.parse_args()
     root = Path(args.out) / (args.settings + (f"-warm{args.warm_start}" if args.warm_start is not None else ""))
-    runs = {task: [GridRun(task, None, s, decoder=args.decoder, warm_start=args.warm_start, settings=args.settings)
+    runs = {task: [GridRun(task, None, s, decoder=args.decoder, curve_episodes=0,
+                           warm_start=args.warm_start, settings=args.settings)
                    for s in range(args.seeds)] for task in args.tasks}
     if not args.table:
         run_grid([r for rs in runs.values() for r in rs], root, num_cpus=args.num_cpus)
@@ -94,7 +97,6 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for task, task_runs in runs.items():
         lb, ub, recovery = bounds(task, args.decoder)
-        target = TARGET if recovery >= TARGET else recovery - SLACK
         summaries = [root / run.name / "summary.json" for run in task_runs]
         finals = [json.loads(path.read_text())["final_return_mean"] for path in summaries if path.exists()]
         scores = (np.array(finals) - lb) / (ub - lb)
@@ -104,6 +106,8 @@ def main() -> None:
         compute = not (args.table or args.no_ceiling)
         top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or compute else None
         shown_top = f"{top:.2f}" if top is not None else "-"
+        held = top if top is not None else recovery
+        target = TARGET if held >= TARGET else held - SLACK
         print(f"| `{name}` | {scores.size}/{args.seeds} | {shown} | {target:.2f} | {(scores >= target).sum()} | "
               f"{recovery:.2f} | {shown_top} |", flush=True)
 

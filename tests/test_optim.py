@@ -384,7 +384,9 @@ def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_pa
     assert summary["algo"] == search_settings(task).algo == "cma"
     assert SearchSettings(**summary["settings"]) == search_settings(task).replace(generations=2, warm_start=20)
     rows = list(csv.DictReader((out / "curve.csv").read_text().splitlines()))
-    assert [int(r["generation"]) for r in rows] == [0, 1, 2]  # the warm start, then the generations
+    restarts = search_settings(task).restarts
+    # the warm start, the generations of each search, then the choice of the best solution
+    assert [int(r["generation"]) for r in rows] == list(range(1 + 2 * (1 + restarts) + (restarts > 0)))
     assert optimize(algo="ppo", generations=1, out=tmp_path / "ppo", final_episodes=1).settings.warm_start == 0
 
 
