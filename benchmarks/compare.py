@@ -13,13 +13,14 @@ Methods, on each task, at the budget of the family's Latent PGPE (generations x 
 Every run records its learning curve, the return of its current solution on 10 fresh episodes
 against the env steps used (PGPE: after every generation; SB3: every ``budget / 50`` steps, its
 deterministic policy), and a final return on 100 episodes (seeds from 2^31). Each run is one Ray
-task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json``, atomically; finished runs are
-skipped, so the benchmark resumes (a run killed mid-way starts again). The figures and the table
-come from the finished runs: per task, mean and 95% confidence interval over seeds (stratified
-bootstrap of ``rliable``) of the curves, interpolated on a common grid of env steps from the
-step at which every run has its first point (after a warm start) and extended at their final
-value (as the paper does); the table gives the final return, the success rate
-(where the task sets a threshold) and the median env steps to the threshold.
+task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json``, atomically, with the search
+settings it ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way
+starts again, and so does a run whose method's settings have changed since, e.g. the defaults).
+The figures and the table come from the finished runs: per task, mean and 95% confidence
+interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on a common
+grid of env steps from the step at which every run has its first point (after a warm start) and
+extended at their final value (as the paper does); the table gives the final return, the success
+rate (where the task sets a threshold) and the median env steps to the threshold.
 
     python benchmarks/compare.py --tasks MountainCarStandard-v0 --methods latent-pgpe ppo --seeds 0-2
     python benchmarks/compare.py --report docs/compare      # figures + table of the finished runs
@@ -28,6 +29,7 @@ value (as the paper does); the table gives the final return, the success rate
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -172,13 +174,27 @@ def method(name: str) -> Method:
     raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}, latent-pgpe@<decoder>")
 
 
+def method_settings(task: str, name: str, scale: float) -> dict | None:
+    """The search settings method ``name`` runs with on ``task`` (``None`` for SB3, whose
+    hyper-parameters are :func:`sb3_model`'s): recorded with each run, and a finished run whose
+    settings differ (the package's defaults changed since) runs again."""
+    spec = latent_envs.find_task(task)
+    if name == "parameter-pgpe":
+        return {**PAPER_SETTINGS[spec.family], "generations": generations(task, scale)}
+    if name == "latent-default" or name.startswith("latent-pgpe"):
+        settings = search_settings(spec, "default" if name == "latent-default" else "paper")
+        return dataclasses.asdict(settings.replace(generations=max(1, round(settings.generations * scale))))
+    return None
+
+
 def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
     """One run into the JSON file ``path`` (a Ray task)."""
     torch.set_num_threads(1)
     start = time.perf_counter()
     curve, final, used = method(name)(task, seed, Path(path).with_suffix(""), scale)
     record = {"task": task, "method": name, "seed": seed, "scale": scale, "curve": curve, "final_returns": final,
-              "env_steps": used, "seconds": time.perf_counter() - start}
+              "env_steps": used, "seconds": time.perf_counter() - start,
+              "settings": method_settings(task, name, scale)}
     atomic_write(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(record)))
     return path
 
@@ -198,8 +214,11 @@ def run(tasks: list[str], names: list[str], seeds: list[int], out: Path, scale: 
         for name in names:
             _check(t, name)
     todo = [(t, m, s, out / t / f"{m}-seed{s}.json") for t in tasks for m in names for s in seeds]
-    todo = [job for job in todo if not job[3].exists()]
-    print(f"{len(todo)} runs to do in {out}/")
+    stale = [job for job in todo if job[3].exists()
+             and json.loads(job[3].read_text()).get("settings") != method_settings(job[0], job[1], scale)]
+    todo = [job for job in todo if not job[3].exists()] + stale
+    print(f"{len(todo)} runs to do in {out}/" + (f" ({len(stale)} of them finished with other settings)"
+                                                 if stale else ""))
     if not todo:
         return
     ray = connect(address, num_cpus)
