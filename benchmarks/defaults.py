@@ -84,7 +84,7 @@ def main() -> None:
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
     parser.add_argument("--table", action="store_true", help="read finished runs only")
     parser.add_argument("--no-ceiling", action="store_true",
-                        help="skip the ceiling (it rolls out the decoder's whole grid: HalfCheetah's takes an hour)")
+                        help="skip the ceiling (it rolls out the decoder's whole grid once: minutes)")
     args = parser.parse_args()
     root = Path(args.out) / (args.settings + (f"-warm{args.warm_start}" if args.warm_start is not None else ""))
     runs = {task: [GridRun(task, None, s, decoder=args.decoder, curve_episodes=0,
