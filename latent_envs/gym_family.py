@@ -119,7 +119,8 @@ class GymFamily:
             raise ValueError(f"{self.env_id}: the standardisation box must be finite, 1-D, with high > low")
         if self.action_low.ndim != 1 or self.action_low.shape != self.action_high.shape:
             raise ValueError(f"{self.env_id}: action_low and action_high must be 1-D of one length")
-        check_integer(f"{self.env_id}: max_episode_steps", self.max_episode_steps)
+        object.__setattr__(self, "max_episode_steps", check_integer(f"{self.env_id}: max_episode_steps",
+                                                                  self.max_episode_steps))
 
     @property
     def name(self) -> str:
