@@ -13,7 +13,8 @@ Methods, on each task, at the budget of the family's Latent PGPE (generations x 
 Every run records its learning curve, the return of its current solution on 10 fresh episodes
 against the env steps used (PGPE: after every generation; SB3: every ``budget / 50`` steps, its
 deterministic policy), and a final return on 100 episodes (seeds from 2^31). Each run is one Ray
-task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json``, atomically, with the search
+task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``docs/compare/runs``,
+kept in the repository, so the report is remade from them), atomically, with the search
 settings it ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way
 starts again, and so does a run whose method's settings have changed since, e.g. the defaults).
 The figures and the table come from the finished runs: per task, mean and 95% confidence
@@ -295,7 +296,8 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS), help="task ids (default: the paper's 8)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help="methods (see the docstring)")
     parser.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds and ranges (default 0-9)")
-    parser.add_argument("--out", default="runs/compare", help="one JSON per run")
+    parser.add_argument("--out", default="docs/compare/runs", help="one JSON per run (the report's records are kept "
+                        "in the repository, the latent searches' output folders beside them are not)")
     parser.add_argument("--scale", type=float, default=1.0, help="budget factor (1: the paper's; small for a check)")
     parser.add_argument("--address", help="an existing Ray cluster (default: a local Ray)")
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
