@@ -253,6 +253,8 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
     import matplotlib.pyplot as plt
     from rliable import library as rly
 
+    if not any(_load(out, task, methods) for task in tasks):
+        raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
     rows = ["| task | method | seeds | final return | success | median steps to threshold |",
             "|---|---|---:|---:|---:|---:|"]
