@@ -7,24 +7,28 @@ Methods, on each task, at the budget of the family's Latent PGPE (generations x 
   latent dimension's effect); ``latent-default``: the package's default search of the task
   (``latent-envs optimize``: a warm start, then CMA-ES, at its own budget);
 - ``parameter-pgpe``: the same PGPE on the weights of a Medium policy, started at one U[-1, 1) policy;
-- ``ppo``, ``sac``, ``td3``, ``ddpg``: Stable-Baselines3 on the plain task env, Medium-shaped
-  networks (ELU), the paper's hyper-parameters (appendix "Baseline Hyperparameters").
+- ``ppo``, ``sac``, ``td3``, ``ddpg``: Stable-Baselines3 on the plain task env with the paper's
+  hyper-parameters (appendix "Baseline Hyperparameters", :func:`sb3_settings`) and networks of the
+  family's Medium policy shape (ELU); ``sac@large`` (any of the four, any policy size) with
+  another shape. The paper ran each baseline at its best-performing size, which it does not name.
 
 Every run records its learning curve, the return of its current solution on 10 fresh episodes
 against the env steps used (PGPE: after every generation; SB3: every ``budget / 50`` steps, its
 deterministic policy), and a final return on 100 episodes (seeds from 2^31). Each run is one Ray
 task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``docs/compare/runs``,
-kept in the repository, so the report is remade from them), atomically, with the search
-settings it ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way
-starts again, and so does a run whose method's settings have changed since, e.g. the defaults).
+kept in the repository, so the report is remade from them), atomically, with the settings it
+ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way starts again,
+and so does a run whose settings have changed since, e.g. the defaults or the budget).
 The figures and the table come from the finished runs: per task, mean and 95% confidence
-interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on a common
-grid of env steps from the step at which every run has its first point (after a warm start) and
-extended at their final value (as the paper does); the table gives the final return, the success
-rate (where the task sets a threshold) and the median env steps to the threshold.
+interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
+steps of all their points from the step at which every run has its first point (after a warm
+start) and extended at their final evaluation (as the paper does); the table gives the final
+return, the success rate (where the task sets a threshold) and how many runs' curves reach the
+threshold, with their median env steps to it.
 
     python benchmarks/compare.py --tasks MountainCarStandard-v0 --methods latent-pgpe ppo --seeds 0-2
     python benchmarks/compare.py --report docs/compare      # figures + table of the finished runs
+    python benchmarks/compare.py --scale 0.01 --out /tmp/check --seeds 0   # a quick check, elsewhere
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed
                "ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0")
 METHODS = ("latent-pgpe", "latent-default", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
 CURVE_EPISODES, FINAL_EPISODES, CURVE_POINTS = 10, 100, 50
+KEPT = "docs/compare/runs"  # the records kept in the repository
 Curve = list[tuple[int, float]]
 
 
@@ -61,8 +66,9 @@ def generations(task: str, scale: float) -> int:
 def budget(task: str, scale: float = 1.0) -> int:
     """The env steps of the family's Latent PGPE (generations x popsize x horizon; an upper bound, as
     episodes may end early), times ``scale``."""
-    family = latent_envs.load_family(latent_envs.find_task(task).family)
-    return generations(task, scale) * family.pgpe["popsize"] * family.max_episode_steps
+    family = latent_envs.find_task(task).family
+    return (generations(task, scale) * PAPER_SETTINGS[family]["popsize"]
+            * latent_envs.load_family(family).max_episode_steps)
 
 
 def _returns(task: str, params: np.ndarray, policy: latent_envs.MLPPolicyFamily, episodes: int, seed: int) -> float:
@@ -99,40 +105,50 @@ def parameter_pgpe(task: str, seed: int, folder: Path, scale: float) -> tuple[Cu
     return curve, final.tolist(), used
 
 
-def sb3_model(algo: str, env_id: str, seed: int) -> object:
-    """An SB3 model with the paper's hyper-parameters (MC's; Reacher changes DDPG's noise to 0.5)."""
+def sb3_settings(algo: str, task: str, scale: float = 1.0, size: str = "medium") -> dict:
+    """The SB3 hyper-parameters of ``algo`` on ``task``, recorded with each run: the paper's
+    (appendix "Baseline Hyperparameters": MC's, and on Reacher DDPG's noise σ 0.5; SB3's defaults
+    where it names none), a network of the family's ``size`` policy shape with ELU, 8 envs for PPO
+    (so that a rollout of 32 steps fills its batch of 256) and the budget of :func:`budget`."""
+    family = latent_envs.find_task(task).family
+    common = {"net_arch": list(latent_envs.policy_family(family, size).hidden), "activation": "elu",
+              "total_timesteps": budget(task, scale), "n_envs": 8 if algo == "ppo" else 1}
+    if algo == "ppo":
+        return {**common, "learning_rate": 1e-4, "n_steps": 32, "batch_size": 256, "n_epochs": 4, "gae_lambda": 0.9,
+                "clip_range": 0.1, "ent_coef": 0.1, "vf_coef": 0.19, "max_grad_norm": 5.0, "use_sde": True}
+    if algo == "sac":
+        return {**common, "tau": 0.01, "train_freq": 32, "gradient_steps": 32, "ent_coef": 0.1, "buffer_size": 50_000,
+                "use_sde": True}
+    sigma = {"td3": 0.75, "ddpg": 0.5 if family == "reacher" else 0.65}[algo]
+    return {**common, "action_noise_sigma": sigma, **({"buffer_size": 50_000} if algo == "ddpg" else {})}
+
+
+def sb3_model(algo: str, task: str, seed: int, settings: dict) -> object:
+    """The SB3 model of ``algo`` with ``settings`` (:func:`sb3_settings`) on ``task``'s plain env."""
     import stable_baselines3 as sb3
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise
 
-    arch = {"net_arch": [32, 32], "activation_fn": torch.nn.ELU}
-    if algo == "ppo":  # 8 envs: a rollout of 32 steps fills the batch of 256
-        return sb3.PPO("MlpPolicy", make_vec_env(env_id, n_envs=8, seed=seed), learning_rate=1e-4, n_steps=32,
-                       batch_size=256, n_epochs=4, gae_lambda=0.9, clip_range=0.1, ent_coef=0.1, vf_coef=0.19,
-                       max_grad_norm=5.0, use_sde=True, policy_kwargs=arch, seed=seed, verbose=0)
-    env = make_vec_env(env_id, n_envs=1, seed=seed)
-    if algo == "sac":
-        return sb3.SAC("MlpPolicy", env, tau=0.01, train_freq=32, gradient_steps=32, ent_coef=0.1,
-                       buffer_size=50_000, use_sde=True, policy_kwargs=arch, seed=seed, verbose=0)
-    dim = env.action_space.shape[0]
-    reacher = latent_envs.find_task(env_id).family == "reacher"
-    sigma = {"td3": 0.75, "ddpg": 0.5 if reacher else 0.65}[algo]
-    noise = NormalActionNoise(np.zeros(dim), sigma * np.ones(dim))
-    extra = {"buffer_size": 50_000} if algo == "ddpg" else {}
-    return getattr(sb3, algo.upper())("MlpPolicy", env, action_noise=noise, policy_kwargs=arch, seed=seed, verbose=0,
-                                      **extra)
+    kwargs = {k: v for k, v in settings.items() if k not in ("net_arch", "activation", "total_timesteps", "n_envs",
+                                                             "action_noise_sigma")}
+    env = make_vec_env(latent_envs.find_task(task).env_id, n_envs=settings["n_envs"], seed=seed)
+    if "action_noise_sigma" in settings:
+        dim = env.action_space.shape[0]
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(dim), settings["action_noise_sigma"] * np.ones(dim))
+    arch = {"net_arch": settings["net_arch"], "activation_fn": {"elu": torch.nn.ELU}[settings["activation"]]}
+    return getattr(sb3, algo.upper())("MlpPolicy", env, policy_kwargs=arch, seed=seed, verbose=0, **kwargs)
 
 
 Method = Callable[[str, int, Path, float], tuple[Curve, list[float], int]]
 
 
-def sb3_method(algo: str) -> Method:
+def sb3_method(algo: str, size: str = "medium") -> Method:
     def run(task: str, seed: int, folder: Path, scale: float) -> tuple[Curve, list[float], int]:
         from stable_baselines3.common.callbacks import BaseCallback
 
-        env_id = latent_envs.find_task(task).env_id
-        model = sb3_model(algo, env_id, seed)
-        test = gym.make(env_id)
+        settings = sb3_settings(algo, task, scale, size)
+        model = sb3_model(algo, task, seed, settings)
+        test = gym.make(latent_envs.find_task(task).env_id)
 
         def score(episodes: int, first: int) -> list[float]:
             returns = []
@@ -145,7 +161,7 @@ def sb3_method(algo: str) -> Method:
                 returns.append(total)
             return returns
 
-        steps = budget(task, scale)
+        steps = settings["total_timesteps"]
         every, curve = max(1, steps // CURVE_POINTS), []
 
         class Curves(BaseCallback):
@@ -161,31 +177,36 @@ def sb3_method(algo: str) -> Method:
     return run
 
 
+SB3 = ("ppo", "sac", "td3", "ddpg")
+
+
 def method(name: str) -> Method:
     """The run function of a method name (see the module docstring)."""
-    if name.startswith("latent-pgpe@"):
-        decoder = name.partition("@")[2]
-        return lambda task, seed, folder, scale: latent_search(task, seed, folder, scale, decoder)
+    base, _, variant = name.partition("@")
+    if base == "latent-pgpe" and variant:
+        return lambda task, seed, folder, scale: latent_search(task, seed, folder, scale, variant)
+    if base in SB3:
+        return sb3_method(base, variant or "medium")
     runs: dict[str, Method] = {"latent-pgpe": latent_search, "parameter-pgpe": parameter_pgpe,
                                "latent-default": lambda *a: latent_search(*a, settings="default")}
     if name in runs:
         return runs[name]
-    if name in ("ppo", "sac", "td3", "ddpg"):
-        return sb3_method(name)
-    raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}, latent-pgpe@<decoder>")
+    raise ValueError(f"unknown method {name!r}; known: {', '.join(METHODS)}, latent-pgpe@<decoder>, "
+                     f"<{'|'.join(SB3)}>@<policy size>")
 
 
-def method_settings(task: str, name: str, scale: float) -> dict | None:
-    """The search settings method ``name`` runs with on ``task`` (``None`` for SB3, whose
-    hyper-parameters are :func:`sb3_model`'s): recorded with each run, and a finished run whose
-    settings differ (the package's defaults changed since) runs again."""
+def method_settings(task: str, name: str, scale: float) -> dict:
+    """The settings method ``name`` runs with on ``task`` (the search's, or SB3's hyper-parameters):
+    recorded with each run, and a finished run whose settings differ (the package's defaults or
+    the budget changed since) runs again."""
     spec = latent_envs.find_task(task)
+    base, _, variant = name.partition("@")
+    if base in SB3:
+        return sb3_settings(base, task, scale, variant or "medium")
     if name == "parameter-pgpe":
         return {**PAPER_SETTINGS[spec.family], "generations": generations(task, scale)}
-    if name == "latent-default" or name.startswith("latent-pgpe"):
-        settings = search_settings(spec, "default" if name == "latent-default" else "paper")
-        return dataclasses.asdict(settings.replace(generations=max(1, round(settings.generations * scale))))
-    return None
+    settings = search_settings(spec, "default" if name == "latent-default" else "paper")
+    return dataclasses.asdict(settings.replace(generations=max(1, round(settings.generations * scale))))
 
 
 def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
@@ -203,6 +224,7 @@ def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
 def _check(task: str, name: str) -> None:
     """A ValueError before anything runs if ``name`` is not a method or cannot run on ``task``."""
     method(name)
+    method_settings(task, name, 1.0)  # an unknown policy size
     if name.startswith("latent-pgpe@"):
         decoder = latent_envs.load_decoder(name.partition("@")[2])
         if decoder.family.family != latent_envs.find_task(task).family:
@@ -226,12 +248,16 @@ def run(tasks: list[str], names: list[str], seeds: list[int], out: Path, scale: 
     task = ray.remote(num_cpus=1)(run_one)
     refs = [task.remote(t, m, s, str(p), scale) for t, m, s, p in todo]
     jobs = dict(zip(refs, todo, strict=True))
+    failed = 0
     while refs:
         (done,), refs = ray.wait(refs)
         try:
             print(f"finished {ray.get(done)}", flush=True)
         except Exception as error:  # the run's own, or a lost worker's: the others go on
+            failed += 1
             print(f"failed {jobs[done][3]}: {type(error).__name__}: {error}", flush=True)
+    if failed:
+        raise SystemExit(f"{failed} of {len(jobs)} runs failed (above); the others are in {out}/")
 
 
 # -- the report --------------------------------------------------------------------------------------
@@ -256,19 +282,26 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
     if not any(_load(out, task, methods) for task in tasks):
         raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
-    rows = ["| task | method | seeds | final return | success | median steps to threshold |",
+    rows = ["| task | method | seeds | final return | success | runs reaching the threshold: their median steps |",
             "|---|---|---:|---:|---:|---:|"]
     for task in tasks:
         runs = _load(out, task, methods)
         if not runs:
             continue
+        for name, records in runs.items():
+            if len({r["scale"] for r in records}) > 1:
+                raise SystemExit(f"{out}/{task}: the runs of {name} have different budgets (--scale "
+                                 f"{sorted({r['scale'] for r in records})}); report one budget at a time")
         threshold = gym.spec(latent_envs.find_task(task).env_id).reward_threshold
-        grid = np.linspace(0, max(r["env_steps"] for rs in runs.values() for r in rs), 101)
+        every = [r for rs in runs.values() for r in rs]
+        grid = np.unique([0, *(x for r in every for x, _ in r["curve"]), *(r["env_steps"] for r in every)])
         fig, ax = plt.subplots(figsize=(6, 4))
         for name, records in runs.items():
-            # from every run's first point (a warm start's steps come before it) on, flat beyond its last
+            # from every run's first point (a warm start's steps come before it) on, and beyond its
+            # last one its final evaluation (100 episodes)
             started = grid >= max(r["curve"][0][0] for r in records)
-            curves = np.array([np.interp(grid[started], *np.array(r["curve"]).T) for r in records])
+            curves = np.array([np.interp(grid[started], *np.array(r["curve"]).T, right=np.mean(r["final_returns"]))
+                               for r in records])
             point, interval = rly.get_interval_estimates({name: curves}, lambda x: np.mean(x, axis=0), reps=2000)
             ax.plot(grid[started], point[name], label=f"{name} ({len(records)})")
             ax.fill_between(grid[started], interval[name][0], interval[name][1], alpha=0.2)
@@ -278,7 +311,7 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
                 success = f"{np.mean(finals >= threshold):.0%}"
                 reached = [next((x for x, y in r["curve"] if y >= threshold), None) for r in records]
                 reached = [x for x in reached if x is not None]
-                steps = f"{np.median(reached):,.0f}" if reached else "-"
+                steps = f"{len(reached)}/{len(records)}: {np.median(reached):,.0f}" if reached else f"0/{len(records)}"
             rows.append(f"| `{task}` | {name} | {len(records)} | {finals.mean():.2f} ± {finals.std():.2f} | "
                         f"{success} | {steps} |")
         if threshold is not None:
@@ -298,7 +331,7 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS), help="task ids (default: the paper's 8)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help="methods (see the docstring)")
     parser.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds and ranges (default 0-9)")
-    parser.add_argument("--out", default="docs/compare/runs", help="one JSON per run (the report's records are kept "
+    parser.add_argument("--out", default=KEPT, help="one JSON per run (the report's records are kept "
                         "in the repository, the latent searches' output folders beside them are not)")
     parser.add_argument("--scale", type=float, default=1.0, help="budget factor (1: the paper's; small for a check)")
     parser.add_argument("--address", help="an existing Ray cluster (default: a local Ray)")
@@ -307,6 +340,8 @@ def main() -> None:
                         "folder")
     args = parser.parse_args()
     out = Path(args.out)
+    if args.scale != 1 and not args.report and out == Path(KEPT):
+        parser.error(f"--scale {args.scale} needs its own --out: {KEPT} keeps the records at the paper's budgets")
     if args.report:
         report(out, Path(args.report), args.tasks, args.methods)
     else:

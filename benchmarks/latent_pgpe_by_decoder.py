@@ -4,8 +4,8 @@ Run:  python benchmarks/latent_pgpe_by_decoder.py DECODER [DECODER ...] [--task 
           [--seeds 0 1 ... 9] [--json OUT.json]
 
 Each DECODER (a bundled name or a ``pretrain`` output folder) is searched by ``latent_envs.optimize``
-with PGPE once per seed (the family's paper settings, as ``benchmarks/latent_vs_parameter.py`` does for
-the bundled decoder); the solution is scored on 100 fresh episodes. Prints, per decoder and over all of
+with PGPE once per seed (the family's paper settings, as ``latent-pgpe`` of ``benchmarks/compare.py`` does
+for the bundled decoder); the solution is scored on 100 fresh episodes. Prints, per decoder and over all of
 them, for Mountain Car tasks the success rate (mean return >= 90) and the share of runs whose solution
 reaches the goal at all (mean return > 0), and for every task the mean and median final return and the env steps used.
 """

@@ -52,3 +52,80 @@ def test_an_unknown_method_or_a_foreign_decoder_is_refused(compare):
         compare._check(TASK, "a2c")
     with pytest.raises(ValueError, match="a decoder of reacher"):
         compare._check(TASK, "latent-pgpe@reacher-medium-5d")
+
+
+def test_the_sb3_baselines_have_the_papers_hyper_parameters_and_the_familys_network(compare):
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    import latent_envs
+
+    for task in (TASK, "ReacherSpeed-v0"):
+        hidden = list(latent_envs.policy_family(latent_envs.find_task(task).family, "medium").hidden)
+        for algo in compare.SB3:
+            settings = compare.method_settings(task, algo, 1.0)
+            assert settings["net_arch"] == hidden and settings["total_timesteps"] == compare.budget(task)
+        ppo = compare.method_settings(task, "ppo", 1.0)
+        assert ppo["n_steps"] * ppo["n_envs"] == ppo["batch_size"] == 256
+    assert compare.method_settings("ReacherSpeed-v0", "ddpg", 1.0)["action_noise_sigma"] == 0.5
+    assert compare.method_settings(TASK, "ddpg", 1.0)["action_noise_sigma"] == 0.65
+    assert compare.method_settings("ReacherSpeed-v0", "td3", 1.0)["action_noise_sigma"] == 0.75
+    assert compare.method_settings(TASK, "sac@large", 1.0)["net_arch"] == [400, 300]
+
+    model = compare.sb3_model("ddpg", "ReacherSpeed-v0", 0, compare.method_settings("ReacherSpeed-v0", "ddpg", 1.0))
+    layers = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in layers] == [64, 64, 2]
+    assert any(isinstance(m, torch.nn.ELU) for m in model.actor.mu)
+    assert model.action_noise._sigma.tolist() == [0.5, 0.5] and model.buffer_size == 50_000
+
+
+def _record(task, name, seed, curve, final, scale=1.0):
+    return {"task": task, "method": name, "seed": seed, "scale": scale, "curve": curve,
+            "final_returns": [final] * 3, "env_steps": curve[-1][0], "seconds": 0.0, "settings": {}}
+
+
+def _write(folder, record):
+    path = folder / record["task"] / f"{record['method']}-seed{record['seed']}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record))
+    return path
+
+
+def test_the_table_counts_the_runs_that_reach_the_threshold_and_refuses_mixed_budgets(compare, tmp_path):
+    pytest.importorskip("rliable")
+    runs = tmp_path / "runs"
+    _write(runs, _record(TASK, "ppo", 0, [(100, 0.0), (200, 95.0), (300, 96.0)], 95.0))
+    _write(runs, _record(TASK, "ppo", 1, [(100, 91.0), (200, 80.0), (300, 85.0)], 85.0))
+    _write(runs, _record(TASK, "ppo", 2, [(100, 0.0), (200, 0.0), (300, 10.0)], 10.0))
+    compare.report(runs, tmp_path / "report", [TASK], ["ppo"])
+    table = (tmp_path / "report" / "table.md").read_text()
+    assert f"| `{TASK}` | ppo | 3 | 63.33 ± 37.93 | 33% | 2/3: 150 |" in table
+    _write(runs, _record(TASK, "ppo", 3, [(1, 0.0)], 0.0, scale=0.01))
+    with pytest.raises(SystemExit, match="different budgets"):
+        compare.report(runs, tmp_path / "report", [TASK], ["ppo"])
+
+
+def test_finished_runs_are_skipped_and_runs_with_other_settings_run_again(compare, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "runs"
+    for seed in (0, 1):
+        record = _record(TASK, "parameter-pgpe", seed, [(1, 0.0)], 0.0)
+        record["settings"] = compare.method_settings(TASK, "parameter-pgpe", 1.0)
+        _write(out, record)
+
+    def no_ray(*args):
+        raise RuntimeError("Ray started")
+
+    monkeypatch.setattr(compare, "connect", no_ray)
+    compare.run([TASK], ["parameter-pgpe"], [0, 1], out, 1.0, None, None)
+    assert "0 runs to do" in capsys.readouterr().out
+    record["settings"]["std_init"] = 0.1
+    _write(out, record)
+    with pytest.raises(RuntimeError, match="Ray started"):
+        compare.run([TASK], ["parameter-pgpe"], [0, 1, 2], out, 1.0, None, None)
+    assert "2 runs to do in" in (printed := capsys.readouterr().out) and "(1 of them finished with other" in printed
+
+
+def test_a_smaller_budget_needs_its_own_folder(compare, monkeypatch):
+    monkeypatch.setattr("sys.argv", ["compare.py", "--scale", "0.01"])
+    with pytest.raises(SystemExit):
+        compare.main()
