@@ -52,6 +52,10 @@ from latent_envs.optimize import EVAL_SEED, optimize
 
 PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0",
                "ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0")
+LOCOMOTION_TASKS = ("HopperForward-v0", "HopperBackward-v0", "HopperStandstill-v0", "HopperJump-v0",
+                    "HalfCheetahForward-v0", "HalfCheetahBackward-v0", "HalfCheetahFrontflip-v0",
+                    "HalfCheetahBackflip-v0")  # in no figure of the paper
+TASK_GROUPS = {"paper": PAPER_TASKS, "locomotion": LOCOMOTION_TASKS}
 METHODS = ("latent-pgpe", "latent-default", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
 CURVE_EPISODES, FINAL_EPISODES, CURVE_POINTS = 10, 100, 50
 KEPT = "docs/compare/runs"  # the records kept in the repository
@@ -279,6 +283,8 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
     import matplotlib.pyplot as plt
     from rliable import library as rly
 
+    for task in tasks:
+        latent_envs.find_task(task)  # a ValueError naming an unknown task
     if not any(_load(out, task, methods) for task in tasks):
         raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
@@ -328,7 +334,8 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS), help="task ids (default: the paper's 8)")
+    parser.add_argument("--tasks", nargs="+", default=["paper"], help="task ids, or 'paper' (the paper's 8, the "
+                        "default) and 'locomotion' (the 8 Hopper and HalfCheetah tasks)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help="methods (see the docstring)")
     parser.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds and ranges (default 0-9)")
     parser.add_argument("--out", default=KEPT, help="one JSON per run (the report's records are kept "
@@ -340,12 +347,13 @@ def main() -> None:
                         "folder")
     args = parser.parse_args()
     out = Path(args.out)
+    tasks = [task for name in args.tasks for task in TASK_GROUPS.get(name, [name])]
     if args.scale != 1 and not args.report and out == Path(KEPT):
         parser.error(f"--scale {args.scale} needs its own --out: {KEPT} keeps the records at the paper's budgets")
     if args.report:
-        report(out, Path(args.report), args.tasks, args.methods)
+        report(out, Path(args.report), tasks, args.methods)
     else:
-        run(args.tasks, args.methods, parse_seeds(args.seeds), out, args.scale, args.address, args.num_cpus)
+        run(tasks, args.methods, parse_seeds(args.seeds), out, args.scale, args.address, args.num_cpus)
 
 
 if __name__ == "__main__":
