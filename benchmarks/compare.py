@@ -23,8 +23,8 @@ The figures and the table come from the finished runs: per task, mean and 95% co
 interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
 steps of all their points from the step at which every run has its first point (after a warm
 start) and extended at their final evaluation (as the paper does); the table gives the final
-return, the success rate (where the task sets a threshold) and how many runs' curves reach the
-threshold, with their median env steps to it.
+return, the mean env steps used, the success rate (where the task sets a threshold) and how many
+runs' curves reach the threshold, with their median env steps to it.
 
     python benchmarks/compare.py --tasks MountainCarStandard-v0 --methods latent-pgpe ppo --seeds 0-2
     python benchmarks/compare.py --report docs/compare      # figures + table of the finished runs
@@ -288,8 +288,8 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
     if not any(_load(out, task, methods) for task in tasks):
         raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
-    rows = ["| task | method | seeds | final return | success | runs reaching the threshold: their median steps |",
-            "|---|---|---:|---:|---:|---:|"]
+    rows = ["| task | method | seeds | final return | env steps | success | runs reaching the threshold: their median "
+            "steps |", "|---|---|---:|---:|---:|---:|---:|"]
     for task in tasks:
         runs = _load(out, task, methods)
         if not runs:
@@ -318,8 +318,9 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
                 reached = [next((x for x, y in r["curve"] if y >= threshold), None) for r in records]
                 reached = [x for x in reached if x is not None]
                 steps = f"{len(reached)}/{len(records)}: {np.median(reached):,.0f}" if reached else f"0/{len(records)}"
+            used = np.mean([r["env_steps"] for r in records])
             rows.append(f"| `{task}` | {name} | {len(records)} | {finals.mean():.2f} ± {finals.std():.2f} | "
-                        f"{success} | {steps} |")
+                        f"{used:,.0f} | {success} | {steps} |")
         if threshold is not None:
             ax.axhline(threshold, color="k", ls="--", lw=1)
         ax.set_xlabel("environment steps")

@@ -99,7 +99,7 @@ def test_the_table_counts_the_runs_that_reach_the_threshold_and_refuses_mixed_bu
     _write(runs, _record(TASK, "ppo", 2, [(100, 0.0), (200, 0.0), (300, 10.0)], 10.0))
     compare.report(runs, tmp_path / "report", [TASK], ["ppo"])
     table = (tmp_path / "report" / "table.md").read_text()
-    assert f"| `{TASK}` | ppo | 3 | 63.33 ± 37.93 | 33% | 2/3: 150 |" in table
+    assert f"| `{TASK}` | ppo | 3 | 63.33 ± 37.93 | 300 | 33% | 2/3: 150 |" in table
     _write(runs, _record(TASK, "ppo", 3, [(1, 0.0)], 0.0, scale=0.01))
     with pytest.raises(SystemExit, match="different budgets"):
         compare.report(runs, tmp_path / "report", [TASK], ["ppo"])
