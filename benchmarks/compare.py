@@ -308,6 +308,7 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
             started = grid >= max(r["curve"][0][0] for r in records)
             curves = np.array([np.interp(grid[started], *np.array(r["curve"]).T, right=np.mean(r["final_returns"]))
                                for r in records])
+            np.random.seed(0)  # rliable resamples with NumPy's global generator: the same figure every time
             point, interval = rly.get_interval_estimates({name: curves}, lambda x: np.mean(x, axis=0), reps=2000)
             ax.plot(grid[started], point[name], label=f"{name} ({len(records)})")
             ax.fill_between(grid[started], interval[name][0], interval[name][1], alpha=0.2)

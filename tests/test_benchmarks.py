@@ -4,6 +4,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -103,6 +104,19 @@ def test_the_table_counts_the_runs_that_reach_the_threshold_and_refuses_mixed_bu
     _write(runs, _record(TASK, "ppo", 3, [(1, 0.0)], 0.0, scale=0.01))
     with pytest.raises(SystemExit, match="different budgets"):
         compare.report(runs, tmp_path / "report", [TASK], ["ppo"])
+
+
+def test_the_same_runs_draw_the_same_figure(compare, tmp_path):
+    pytest.importorskip("rliable")
+    rng = np.random.default_rng(0)
+    for seed in range(8):
+        curve = [(100 * (i + 1), float(y)) for i, y in enumerate(np.cumsum(rng.normal(size=5)))]
+        _write(tmp_path / "runs", _record(TASK, "ppo", seed, curve, curve[-1][1]))
+    figure = f"{TASK.removesuffix('-v0')}.png"
+    for folder in ("report", "again"):
+        np.random.seed(None)
+        compare.report(tmp_path / "runs", tmp_path / folder, [TASK], ["ppo"])
+    assert (tmp_path / "again" / figure).read_bytes() == (tmp_path / "report" / figure).read_bytes()
 
 
 def test_finished_runs_are_skipped_and_runs_with_other_settings_run_again(compare, tmp_path, monkeypatch, capsys):
