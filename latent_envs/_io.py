@@ -1,20 +1,27 @@
-"""Safe file writes: atomic replacement, and an exclusive lock on a run folder.
+"""Safe file access: atomic replacement, an exclusive lock on a run folder, JSON read from files.
 
-A reader never sees a half-written file, a crash never loses the old one, and two processes
-never write into the same run folder at once.
+A reader never sees a half-written file, a crash never loses the old one, two processes never
+write into the same run folder at once, and nothing is written through a symbolic link that a
+run folder holds: temporary files are created exclusively, the lock file is opened without
+following links, and a failed write (a full disk, a read-only folder) is a ValueError naming
+the file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import mmap
 import os
+import re
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
 
 #: the lock file of a run folder; it holds the pid of the process that holds the lock
 LOCK_NAME = ".latent-envs.lock"
@@ -31,25 +38,35 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
     path.parent.mkdir(parents=True, exist_ok=True)
     prefix = f".{path.name}."
     _remove_stale(path.parent, prefix)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")  # O_EXCL: never a link
+    except OSError as error:
+        raise ValueError(f"cannot write {path}: {error.strerror or error}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file normal permissions
         os.replace(tmp, path)
+    except (OSError, SafetensorError) as error:  # e.g. a full disk, wherever the writer reports it
+        _unlink(tmp)
+        raise ValueError(f"cannot write {path}: {getattr(error, 'strerror', None) or error}") from None
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _unlink(tmp)
         raise
     finally:
         os.close(fd)
     return path
 
 
+def _unlink(path: str) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
+
+
 def _remove_stale(folder: Path, prefix: str) -> None:
     for tmp in folder.glob(f"{prefix}*.tmp"):
         try:
-            fd = os.open(tmp, os.O_RDONLY)
+            fd = os.open(tmp, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
         except OSError:
             continue  # renamed or removed meanwhile
         try:
@@ -90,11 +107,18 @@ def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
     the folder cannot be created or written.
     """
     folder = writable_folder(folder, "the output folder")
+    lock = folder / LOCK_NAME
     try:
-        fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o666)
     except OSError as error:
+        if lock.is_symlink():
+            raise ValueError(f"{lock} is a symbolic link: a lock file is never written through one; "
+                             "remove it") from None
         raise ValueError(f"cannot write into the output folder {folder}: {error.strerror or error}") from None
     try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:  # a hard link would truncate another file
+            raise ValueError(f"{lock} is not a regular file of its own (a device, a FIFO or a hard link); remove it")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -106,6 +130,34 @@ def run_lock(folder: str | os.PathLike) -> Iterator[Path]:
         yield folder
     finally:
         os.close(fd)
+
+
+def safe_name(env_id: str) -> str:
+    """A file name made from env id ``env_id``: its ``-v0`` suffix dropped, and every character
+    other than letters, digits, ``.``, ``_`` and ``-`` (``/`` and ``:`` among them) replaced by ``_``."""
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", env_id.removesuffix("-v0"))
+    return name if name.strip(".") else "_" + name
+
+
+def read_json(path: str | os.PathLike, what: str) -> object:
+    """The JSON value of file ``path``; a ValueError naming it (as ``what``) if it cannot be read or
+    is not UTF-8 JSON (a hostile nesting depth included)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: unreadable {what} ({getattr(error, 'strerror', None) or error})") from None
+    return parse_json(text, f"{path}: {what}")
+
+
+def parse_json(text: str, what: str) -> object:
+    """``json.loads(text)``; a ValueError naming ``what`` if it is not JSON or nests too deeply
+    for the parser."""
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as error:
+        reason = "nested too deeply" if isinstance(error, RecursionError) else str(error)
+        raise ValueError(f"{what} is corrupt ({reason})") from None
 
 
 def read_rows(policies: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:

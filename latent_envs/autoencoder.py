@@ -19,6 +19,7 @@ it stopped, to as many epochs as asked, and reaches the same decoder as an unint
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -30,12 +31,16 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 
-from ._io import atomic_write
+from ._checks import check_integer, check_number
+from ._io import atomic_write, parse_json
 from .dataset import PolicyDataset
 from .device import Device, resolve_device
-from .gym_family import GymFamily
+from .gym_family import MAX_LR, GymFamily
 from .policies import MLPPolicyFamily, family_spec
 from .probes import action_signatures, probe_states
+
+#: the largest latent dimension, epochs and seed accepted (from arguments or files)
+MAX_LATENT_DIM, MAX_EPOCHS, MAX_SEED = 1024, 100_000, 2**63
 
 
 @dataclass(frozen=True)
@@ -54,13 +59,17 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        checks = {"latent_dim": self.latent_dim >= 1, "epochs": self.epochs >= 0, "lr": self.lr is None or self.lr > 0,
-                  "batch_size": self.batch_size >= 1, "holdout": 0 < self.holdout < 1,
-                  "probe_subset": self.probe_subset >= 1, "plateau_patience": self.plateau_patience >= 0,
-                  "plateau_factor": 0 < self.plateau_factor < 1, "seed": self.seed >= 0}
-        bad = [f"{name}={getattr(self, name)!r}" for name, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid training settings: {', '.join(bad)}")
+        integers = {"latent_dim": (1, MAX_LATENT_DIM), "epochs": (0, MAX_EPOCHS), "batch_size": (1, 1 << 20),
+                    "probe_subset": (1, 1 << 24), "plateau_patience": (0, MAX_EPOCHS), "seed": (0, MAX_SEED - 1)}
+        try:
+            for name, (low, high) in integers.items():
+                check_integer(name, getattr(self, name), low, high + 1)
+            if self.lr is not None:
+                check_number("lr", self.lr, high=MAX_LR)
+            check_number("holdout", self.holdout, high=1.0 - 1e-9)
+            check_number("plateau_factor", self.plateau_factor, high=1.0 - 1e-9)
+        except ValueError as error:
+            raise ValueError(f"invalid training settings: {error}") from None
 
 
 def encoder_network(num_params: int, latent_dim: int) -> nn.Sequential:
@@ -211,15 +220,48 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
     try:
         tensors = load_file(path)
         with safe_open(path, "pt") as f:
-            meta = json.loads((f.metadata() or {})["state"])
+            meta = parse_json((f.metadata() or {})["state"], f"{path}: checkpoint state")
     except (SafetensorError, OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"{path}: not a readable latent-envs training checkpoint ({error})") from None
     required = ("history", "param_groups", "optimizer_state", "scheduler", "config", "dataset")
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT or any(k not in meta for k in required):
         raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
-    if not isinstance(meta["config"], dict) or not isinstance(meta["history"], list):
-        raise ValueError(f"{path}: malformed checkpoint (config or history)")
+    if not isinstance(meta["config"], dict) or not _is_history(meta["history"]):
+        raise ValueError(f"{path}: malformed checkpoint (config, or a history that is not one finite record an epoch)")
+    bad = [name for name, t in tensors.items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if bad:
+        raise ValueError(f"{path}: checkpoint tensors hold NaN or inf ({', '.join(bad[:3])})")
     return tensors, meta
+
+
+def _is_history(history: object) -> bool:
+    """Whether ``history`` is a training history: epochs ``1, 2, ...`` with finite losses and rates."""
+    keys = {"epoch", "train", "holdout", "lr"}
+
+    def finite(x: object) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    return isinstance(history, list) and all(
+        isinstance(h, dict) and set(h) == keys and h["epoch"] == i + 1 and all(finite(h[k]) for k in keys)
+        for i, h in enumerate(history))
+
+
+def _same_shape(found: object, fresh: object) -> bool:
+    """Whether JSON value ``found`` has the structure of ``fresh`` (the keys they share hold values
+    of the same kind and list length; numbers of either kind, not NaN): what an optimizer or
+    scheduler state read from a file must have before torch is given it. Keys only one of them
+    has are allowed: other torch versions store other settings, and torch fills in the missing."""
+    if isinstance(fresh, dict):
+        return isinstance(found, dict) and all(_same_shape(found[str(k)], v) for k, v in fresh.items()
+                                               if str(k) in found)
+    if isinstance(fresh, (list, tuple)):
+        return (isinstance(found, list) and len(found) == len(fresh)
+                and all(_same_shape(a, b) for a, b in zip(found, fresh, strict=True)))
+    if isinstance(fresh, bool) or fresh is None or isinstance(fresh, str):
+        return type(found) is type(fresh)
+    if isinstance(fresh, (int, float)):
+        return isinstance(found, (int, float)) and not isinstance(found, bool) and not math.isnan(found)
+    return False
 
 
 def _restore(
@@ -233,6 +275,12 @@ def _restore(
 ) -> tuple[list[dict[str, float]], dict[str, torch.Tensor]]:
     """Load a :func:`load_checkpoint` state into the training objects; return its history and
     best model state."""
+    fresh = {"param_groups": optimizer.state_dict()["param_groups"], "scheduler": scheduler.state_dict()}
+    for name, value in fresh.items():
+        if not _same_shape(meta[name], value):
+            raise ValueError(f"{path}: malformed checkpoint ({name} is not that of this optimizer)")
+    if not all("lr" in g and "params" in g and 0 < g["lr"] <= MAX_LR for g in meta["param_groups"]):
+        raise ValueError(f"{path}: malformed checkpoint (a learning rate outside (0, {MAX_LR:g}])")
     try:
         model.load_state_dict(_prefixed(tensors, "model."))
         shapes = {k: v.shape for k, v in model.state_dict().items()}
@@ -337,6 +385,12 @@ def train_autoencoder(
                     )
                     / n_hold
                 )
+            if not (math.isfinite(total) and math.isfinite(hold)):
+                kept = f"; {path} keeps epoch {len(history)}" if path is not None and history else ""
+                raise ValueError(
+                    f"training diverged at epoch {len(history) + 1} (train loss {total / count:g}, hold-out {hold:g}) "
+                    f"at learning rate {optimizer.param_groups[0]['lr']:g}{kept}: train again with a lower --lr "
+                    "into a fresh --out")
             scheduler.step(hold)
             if not history or hold < min(h["holdout"] for h in history):
                 best_state = _cpu_state(model)

@@ -70,8 +70,10 @@ def _pretrain(args: argparse.Namespace) -> int:
         print(f"latent-envs: --env {args.env} is deprecated for a catalogue family: use --family {args.env}",
               file=sys.stderr)
         args.family, args.env = args.env, None
-    if (args.family is None) == (args.env is None):
-        raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)}) or --env (a Gymnasium id), not both")
+    if args.family is None and args.env is None:
+        raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)}) or --env (a Gymnasium id)")
+    if args.family is not None and args.env is not None:
+        raise ValueError("pretrain takes --family or --env, not both")
     config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
@@ -257,6 +259,7 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     from .autoencoder import TrainConfig
     from .optimize import ALGOS, QUICK_TRIAL
 
@@ -264,10 +267,16 @@ def build_parser() -> argparse.ArgumentParser:
         prog="latent-envs",
         description="Behavioural Gymnasium tasks and a batched policy-evaluation engine.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--gym-packages", nargs="+", default=[], metavar="MODULE",
+                        help="import these modules first: the user's own env modules, which register their envs "
+                        "with Gymnasium (Gymnasium-Robotics' envs need none)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     random = sub.add_parser(
         "random",
+        parents=[common],
         help="evaluate a batch of random MLP policies on a family's tasks and print a table",
         description="Draw N random policies (every parameter U[-1, 1), seeded) and evaluate "
         "them for full episodes on every task of an environment family with the batched engine.",
@@ -286,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pre = sub.add_parser(
         "pretrain",
+        parents=[common],
         help="generate a novelty-filtered policy dataset and train a behavioural autoencoder",
         description="Generate N random policies, keep the most novel (kNN distance of their actions "
         "on the family's probe states), and train the behavioural autoencoder; writes the dataset "
@@ -314,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser(
         "evaluate",
+        parents=[common],
         help="performance recovery and landscape plots of a trained decoder",
         description="Decode a grid over the decoder's latent box, evaluate the decoded policies and "
         "the dataset's on every task of the family, print the performance recovery per task and "
@@ -340,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     opt = sub.add_parser(
         "optimize",
+        parents=[common],
         help="latent behaviour optimization of a task (no arguments: the quick Mountain Car trial)",
         description="Search the latent codes of a latent task with PGPE, CMA-ES, PPO or SAC; evaluate "
         "the solution on fresh episodes; write the learning curve (CSV + PNG), the solution (latent "
@@ -364,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     grd = sub.add_parser(
         "grid",
+        parents=[common],
         help="optimize runs of tasks x algorithms x seeds on Ray, resumable",
         description="Run latent-envs optimize for every task, algorithm and seed, one Ray task each (a local "
         "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<search>-seed<seed> of "
@@ -383,14 +396,26 @@ def build_parser() -> argparse.ArgumentParser:
     grd.add_argument("--quiet", action="store_true", help="no progress bar")
     grd.set_defaults(run=_grid)
 
-    tasks = sub.add_parser("tasks", help="list the registered task ids and their latent twins")
+    tasks = sub.add_parser("tasks", parents=[common], help="list the registered task ids and their latent twins")
     tasks.set_defaults(run=_tasks)
     return parser
+
+
+def _import_gym_packages(modules: Sequence[str]) -> None:
+    """Import the user's env modules (``--gym-packages``), which register their envs with Gymnasium."""
+    import importlib
+
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(f"--gym-packages {module}: cannot import it ({error})") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _import_gym_packages(args.gym_packages)
         return args.run(args)
     except BrokenPipeError:  # the reader of stdout stopped early (e.g. | head): end quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -398,6 +423,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f"latent-envs: error: {error}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("latent-envs: error: out of memory: ask for fewer policies, episodes or a smaller model",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("latent-envs: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_integer
-from ._io import atomic_write
+from ._checks import MAX_SEED, check_integer, check_memory, check_number
+from ._io import atomic_write, parse_json
 from .device import Device, resolve_device
 from .gym_family import GymFamily
 from .novelty import novelty
@@ -25,6 +25,8 @@ from .policies import MLPPolicyFamily, policy_family
 from .probes import action_signatures, probe_states
 
 _FORMAT = "latent-envs-dataset/1"
+#: the most policies a dataset may generate (its indices are int64, its scores float32 of each)
+MAX_POLICIES = 10**9
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,29 +85,34 @@ class PolicyDataset:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
-                meta = json.loads(str(data["meta"]))
+                meta = parse_json(str(data["meta"]), f"{path}: dataset recipe")
                 indices, scores = data["indices"], data["novelty"]
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
             raise ValueError(f"{path}: not a readable latent-envs dataset ({error})") from None
-        if meta.pop("format", None) != _FORMAT:
+        if not isinstance(meta, dict) or meta.pop("format", None) != _FORMAT:
             raise ValueError(f"{path}: not a {_FORMAT} file")
         try:
             if isinstance(meta.get("family"), dict):
                 meta["family"] = GymFamily.from_json(meta["family"])
             dataset = cls(indices=indices, novelty=scores, **meta)
+            check_recipe(dataset.n, dataset.keep, dataset.k)
+            check_integer("seed", dataset.seed, 0, MAX_SEED)
+            if not isinstance(dataset.size, str) or not isinstance(dataset.family, (str, GymFamily)):
+                raise ValueError("family and size must be names")
+            dataset.policy_family  # noqa: B018 - a ValueError for an unknown family or size
         except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: malformed dataset recipe ({error})") from None
-        if len(scores) != dataset.n or (len(indices) and (indices.min() < 0 or indices.max() >= dataset.n)):
+        if (indices.ndim != 1 or indices.dtype.kind not in "iu" or scores.shape != (dataset.n,)
+                or scores.dtype.kind != "f" or (len(indices) and (indices.min() < 0 or indices.max() >= dataset.n))):
             raise ValueError(f"{path}: indices or scores do not match n = {dataset.n}")
         return dataset
 
 
 def check_recipe(n: int, keep: float, k: int) -> None:
     """A ValueError unless ``n`` policies, a kept fraction ``keep`` and ``k`` neighbours make a dataset."""
-    if not 0 < keep <= 1:
-        raise ValueError(f"keep must be in (0, 1], got {keep}")
-    check_integer("k", k)
-    check_integer("n", n, k + 1)
+    check_number("keep", keep, high=1.0)
+    check_integer("k", k, 1, MAX_POLICIES)
+    check_integer("n", n, k + 1, MAX_POLICIES + 1)
 
 
 def generate_dataset(
@@ -135,6 +142,7 @@ def generate_dataset(
         if isinstance(family, GymFamily):
             raise ValueError(f"a dataset of {family.env_id} needs its probe states (see profile_env)")
         states = probe_states(family)
+    check_memory(f"the action signatures of {n:,} policies", n * len(states) * fam.action_dim * 4)
     timings = {}
     start = time.perf_counter()
     signatures = policy_signatures(fam, seed, 0, n, states, device)

@@ -22,8 +22,9 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from ._io import atomic_write
-from .autoencoder import decoder_network
+from ._checks import check_integer
+from ._io import atomic_write, read_json
+from .autoencoder import MAX_LATENT_DIM, decoder_network
 from .device import Device, resolve_device
 from .gym_family import GymFamily
 from .policies import MLPPolicyFamily, policy_family
@@ -166,42 +167,38 @@ class Decoder:
         for f in (weights, card_file):
             if not f.is_file():
                 raise FileNotFoundError(f"{folder}: no {f.name} (a decoder is {WEIGHTS} + {CARD})")
-        try:
-            card = json.loads(card_file.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{card_file}: corrupt decoder card ({error})") from None
+        card = read_json(card_file, "decoder card")
         if not isinstance(card, dict) or card.get("format") != FORMAT:
             raise ValueError(f"{card_file}: not a {FORMAT} card")
         missing = [k for k in ("family", "size", "latent_dim", "num_params") if k not in card]
         if missing:
             raise ValueError(f"{card_file}: card lacks {', '.join(missing)}")
-        if not all(isinstance(card[k], str) for k in ("family", "size")) or not all(
-            isinstance(card[k], int) and not isinstance(card[k], bool) and card[k] >= 1
-            for k in ("latent_dim", "num_params")
-        ):
-            raise ValueError(
-                f"{card_file}: family and size must be strings, latent_dim and num_params positive integers"
-            )
+        if not all(isinstance(card[k], str) for k in ("family", "size")):
+            raise ValueError(f"{card_file}: family and size must be strings")
         try:
-            tensors = load_file(weights)
-        except (SafetensorError, OSError, ValueError) as error:
-            raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
-        k, p = card["latent_dim"], card["num_params"]
-        try:
+            k = check_integer("latent_dim", card["latent_dim"], 1, MAX_LATENT_DIM + 1)
+            p = check_integer("num_params", card["num_params"], 1)
+            if card.get("storage", "float32") not in _STORAGE.values():
+                raise ValueError(f"storage must be one of {', '.join(_STORAGE.values())}, got {card['storage']!r}")
             family = policy_family(card_family(card), card["size"])
         except ValueError as error:
             raise ValueError(f"{card_file}: {error}") from None
         if family.num_params != p:
             raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
-        network = decoder_network(k, p)
-        state = {key.removeprefix("network."): v for key, v in tensors.items() if key.startswith("network.")}
         try:
-            network.load_state_dict(state)
-        except RuntimeError as error:
-            raise ValueError(f"{weights}: weights do not match the card (k = {k}, P = {p}): {error}") from None
-        for name, shape in (("mean", (p,)), ("std", (p,)), ("codes_quantiles", (5, k))):
-            if name not in tensors or tuple(tensors[name].shape) != shape:
-                raise ValueError(f"{weights}: {name} missing or not of shape {shape}")
+            tensors = load_file(weights)  # its header is checked against the file's size: no larger allocation
+        except (SafetensorError, OSError, ValueError) as error:
+            raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
+        with torch.device("meta"):  # the shapes the card asks for, without allocating them
+            shapes = {f"network.{key}": v.shape for key, v in decoder_network(k, p).state_dict().items()}
+        shapes.update(mean=(p,), std=(p,), codes_quantiles=(5, k))
+        wrong = [name for name, shape in shapes.items() if name not in tensors or tensors[name].shape != shape]
+        if wrong:
+            raise ValueError(f"{weights}: weights do not match the card (k = {k}, P = {p}): "
+                             f"{', '.join(wrong)} missing or of another shape")
+        network = decoder_network(k, p)
+        network.load_state_dict({key.removeprefix("network."): tensors[key] for key in shapes
+                                 if key.startswith("network.")})
         if not all(torch.isfinite(t).all() for t in tensors.values()):
             raise ValueError(f"{weights}: weights contain NaN or inf")
         if not (tensors["std"] > 0).all():
@@ -213,7 +210,8 @@ class Decoder:
 
 
 def card_family(card: Mapping[str, Any]) -> str | GymFamily:
-    """The family a decoder card names: a catalogue name, or the GymFamily of its ``env`` entry."""
+    """The family a decoder card names: a catalogue name, or the GymFamily of its ``env`` entry
+    (read as data: nothing it names is imported)."""
     return GymFamily.from_json(card["env"]) if "env" in card else card["family"]
 
 

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ._checks import check_integer
+from ._checks import check_integer, check_memory
 from ._io import read_rows
 from .catalogue import NAMESPACE, load_family, parse_task_id
 from .device import Device, resolve_device
@@ -242,6 +242,8 @@ def episode_seeds(seed: int | Sequence[int] | np.ndarray, n: int, episodes: int)
     """``(n, episodes)`` int64 reset seeds: ``seed + i * episodes + j``, or ``seed[i] + j`` for
     one seed per policy; every seed must be a non-negative integer below 2**63."""
     wrong = f"seed must be a non-negative integer or {n} of them (one per policy), got {seed!r}"
+    # seeds, then returns and lengths per task and their reshaped copies: bound before any of them
+    check_memory(f"the seeds and results of {n:,} x {episodes:,} episodes", n * episodes * 8 * 4)
     if np.ndim(seed) == 0:
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
             raise ValueError(wrong)

@@ -20,11 +20,18 @@ uniformly random actions (:data:`PROFILE_EPISODES` episodes), written as the box
 ``mean -+ sqrt(3) std`` whose uniform distribution has them. Probe states, on which behaviours are
 compared, are :data:`PROBES` states drawn (seeded) from those the dataset's first
 :data:`PROBE_POLICIES` random MLP policies visit.
+
+Env ids and imports: a Gymnasium id may name the module that registers it (``"mymod:my/Env-v0"``)
+only where the user types it (:func:`profile_env`, the command line). A family stores the plain
+id, and the module as information only: a family read from a file (a decoder card, a dataset,
+a run folder's ``env.json``) never makes anything be imported, and one whose env is not
+registered says which module to import (``--gym-packages`` on the command line).
 """
 
 from __future__ import annotations
 
 import functools
+import importlib
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -36,7 +43,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
-from ._checks import check_integer
+from ._checks import check_integer, check_number
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
@@ -50,6 +57,49 @@ PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbo
 PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
 PROBES = 3000  #: probe states, at most (all visited states if fewer)
 _MIN_STD = 1e-3
+#: bounds of what a family read from a file may ask for (a time limit, observation and action
+#: dimensions, hidden layers and their widths)
+MAX_EPISODE_STEPS, MAX_DIMS, MAX_LAYERS, MAX_WIDTH = 10**6, 10**4, 8, 4096
+#: the largest learning rate of the autoencoder's Adam, from an argument or a file
+MAX_LR = 1.0
+#: packages whose envs resolve without being named: Gymnasium-Robotics, a dependency
+KNOWN_PACKAGES = ("gymnasium_robotics",)
+
+
+def split_env_id(env_id: str) -> tuple[str | None, str]:
+    """``(module, plain id)`` of a Gymnasium id such as ``"mymod:my/Env-v0"`` (module None if it names none)."""
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"an env id must be a non-empty string, got {env_id!r}")
+    module, _, plain = env_id.rpartition(":")
+    return module or None, plain
+
+
+def import_env_module(env_id: str) -> str:
+    """The plain id of ``env_id``, after importing the module it names (the user's own id only:
+    never call this with an id read from a file)."""
+    module, plain = split_env_id(env_id)
+    if module is not None:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(f"cannot import {module!r}, the module of env id {env_id!r}: {error}") from None
+    return plain
+
+
+def registered_id(env_id: str, module: str | None = None) -> str:
+    """``env_id``, a plain Gymnasium id, once it is registered (Gymnasium-Robotics' ids are, on
+    first use); a ValueError that says which module to import if it is not."""
+    if env_id not in gym.registry:
+        for package in KNOWN_PACKAGES:
+            try:
+                gym.register_envs(importlib.import_module(package))
+            except ImportError:
+                continue
+    if env_id not in gym.registry:
+        name = module or "MODULE"
+        raise ValueError(f"{env_id} is not a registered Gymnasium env: import the module that registers it first "
+                         f"(on the command line --gym-packages {name}; in Python, import {name})")
+    return env_id
 
 
 class _Rebuilt:
@@ -97,7 +147,7 @@ class GymFamily:
     decoder cards. Two families are equal when their JSON is.
     """
 
-    env_id: str
+    env_id: str  #: the plain Gymnasium id
     observation_low: np.ndarray  #: the standardisation box (see the module docstring)
     observation_high: np.ndarray
     action_low: np.ndarray  #: the env's action box, onto which ``[-1, 1]`` is mapped
@@ -106,21 +156,36 @@ class GymFamily:
     policy_sizes: Mapping[str, tuple[int, ...]] = field(default_factory=lambda: POLICY_SIZES)
     pgpe: Mapping[str, Any] = field(default_factory=lambda: PGPE_SETTINGS)
     autoencoder_lr: float = AUTOENCODER_LR
+    module: str | None = None  #: the module that registers the env: information, never imported from a file
 
     def __post_init__(self) -> None:
+        module, plain = split_env_id(self.env_id)
+        if module is not None:
+            raise ValueError(f"env id {self.env_id!r} names a module to import ({module!r}): a family holds the plain "
+                             f"id {plain!r}; import the module yourself (--gym-packages {module} on the command line)")
+        if self.module is not None and not (isinstance(self.module, str) and self.module.isascii()
+                                            and all(part.isidentifier() for part in self.module.split("."))):
+            raise ValueError(f"{self.env_id}: module must be a dotted Python module name, got {self.module!r}")
         for name in ("observation_low", "observation_high", "action_low", "action_high"):
             value = np.array(getattr(self, name), dtype=np.float64)
             value.setflags(write=False)
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "policy_sizes", MappingProxyType({k: tuple(v) for k, v in self.policy_sizes.items()}))
+            if value.size > MAX_DIMS:
+                raise ValueError(f"{self.env_id}: {name} has {value.size} dimensions (at most {MAX_DIMS})")
+        object.__setattr__(self, "policy_sizes", MappingProxyType(
+            {k: _hidden_sizes(self.env_id, k, v) for k, v in dict(self.policy_sizes).items()}))
         object.__setattr__(self, "pgpe", MappingProxyType(dict(self.pgpe)))
+        from .optim.settings import SearchSettings
+
+        SearchSettings(algo="pgpe", **self.pgpe)  # a ValueError for unknown or out-of-bounds settings
+        check_number(f"{self.env_id}: autoencoder_lr", self.autoencoder_lr, high=MAX_LR)
         low, high = self.observation_low, self.observation_high
         if low.ndim != 1 or low.shape != high.shape or not np.all(high > low) or not np.isfinite(low + high).all():
             raise ValueError(f"{self.env_id}: the standardisation box must be finite, 1-D, with high > low")
         if self.action_low.ndim != 1 or self.action_low.shape != self.action_high.shape:
             raise ValueError(f"{self.env_id}: action_low and action_high must be 1-D of one length")
-        object.__setattr__(self, "max_episode_steps", check_integer(f"{self.env_id}: max_episode_steps",
-                                                                  self.max_episode_steps))
+        object.__setattr__(self, "max_episode_steps", check_integer(
+            f"{self.env_id}: max_episode_steps", self.max_episode_steps, 1, MAX_EPISODE_STEPS + 1))
 
     @property
     def name(self) -> str:
@@ -140,9 +205,17 @@ class GymFamily:
         """Its one task: the env's own reward, named by the env id."""
         return (self.env_id,)
 
+    def gym_id(self) -> str:
+        """The env id, checked to be registered (see :func:`registered_id`) with a time limit."""
+        env_id = registered_id(self.env_id, self.module)
+        if not gym.spec(env_id).max_episode_steps:
+            raise ValueError(f"{env_id}: the env is registered without a time limit (max_episode_steps): its "
+                             "episodes might never end")
+        return env_id
+
     def make_env(self, **kwargs: Any) -> gym.Env:
         """``gym.make(env_id, **kwargs)``, :func:`adapt`-ed."""
-        return adapt(gym.make(self.env_id, **kwargs))
+        return adapt(gym.make(self.gym_id(), **kwargs))
 
     def check_env(self, env: gym.Env) -> None:
         """A ValueError unless ``env`` (adapted) is this family's env: its id and spaces."""
@@ -166,14 +239,17 @@ class GymFamily:
             "policy_sizes": {k: list(v) for k, v in self.policy_sizes.items()},
             "pgpe": dict(self.pgpe),
             "autoencoder_lr": self.autoencoder_lr,
+            **({"module": self.module} if self.module else {}),
         }
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> GymFamily:
-        """The family :meth:`to_json` wrote; a ValueError if ``data`` is not one."""
+        """The family :meth:`to_json` wrote; a ValueError if ``data`` is not one. Nothing is imported."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"not a latent-envs env family (a {type(data).__name__}, not an object)")
         try:
             return cls(**data)
-        except (TypeError, ValueError) as error:
+        except (TypeError, ValueError, OverflowError) as error:
             raise ValueError(f"not a latent-envs env family ({error})") from None
 
     def __reduce__(self) -> tuple[Any, tuple[dict[str, Any]]]:
@@ -199,8 +275,14 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     from .vector_rollout import rollout
 
     check_integer("seed", seed, 0)
+    module, _ = split_env_id(env_id)
+    plain = import_env_module(env_id)
+    from .catalogue import NAMESPACE
+
+    if plain.startswith(f"{NAMESPACE}/"):
+        raise ValueError(f"{plain} is a latent-envs task: pretrain its family (--family) rather than the env")
     try:
-        env = gym.make(env_id)
+        env = gym.make(registered_id(plain, module))
     except gym.error.Error as error:
         raise ValueError(f"{env_id!r} is neither a latent-envs family nor a Gymnasium id that gym.make knows "
                          f"({error})") from None
@@ -218,7 +300,7 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     mean, std = visited.mean(axis=0), np.maximum(visited.std(axis=0), _MIN_STD)
     low = np.where(bounded, box.low, mean - np.sqrt(3.0) * std)
     high = np.where(bounded, box.high, mean + np.sqrt(3.0) * std)
-    family = GymFamily(env_id, low, high, action.low, action.high, int(limit))
+    family = GymFamily(plain, low, high, action.low, action.high, int(limit), module=module)
     policies = policy_family(family, size)
     visits: list[np.ndarray] = []
     rollout(family, policies, policies.init(seed, range(PROBE_POLICIES)), np.arange(PROBE_POLICIES) + seed,
@@ -229,6 +311,13 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     states = states.astype(np.float32)
     states.setflags(write=False)
     return family, states
+
+
+def _hidden_sizes(env_id: str, size: str, hidden: Any) -> tuple[int, ...]:
+    """``hidden``, a policy size's hidden layer widths, checked to be within the bounds."""
+    if not isinstance(size, str) or not isinstance(hidden, (list, tuple)) or not 1 <= len(hidden) <= MAX_LAYERS:
+        raise ValueError(f"{env_id}: policy size {size!r} must list 1 to {MAX_LAYERS} hidden widths, got {hidden!r}")
+    return tuple(check_integer(f"{env_id}: a hidden width of {size!r}", w, 1, MAX_WIDTH + 1) for w in hidden)
 
 
 def _random_action_states(env: gym.Env, seed: int) -> np.ndarray:

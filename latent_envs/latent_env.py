@@ -81,6 +81,7 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from gymnasium.wrappers import TimeLimit
 
 from ._checks import check_integer
 from .catalogue import find_task, load_family
@@ -88,7 +89,7 @@ from .decoder import Decoder, list_pretrained, load_decoder
 from .device import Device, resolve_device
 from .engine import Evaluation, evaluate
 from .envs import Task
-from .gym_family import GymFamily, adapt
+from .gym_family import GymFamily, adapt, import_env_module
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -109,6 +110,15 @@ def _decoder(decoder: DecoderLike) -> tuple[Decoder, str | None]:
     """The decoder ``decoder`` names, and its bundled name if it is one (it then pickles by name)."""
     named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
     return load_decoder(decoder), (decoder if named else None)
+
+
+def _has_time_limit(env: gym.Env) -> bool:
+    """Whether ``env``'s wrappers include a ``TimeLimit``."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, TimeLimit):
+            return True
+        env = env.env
+    return False
 
 
 def _gym_family(decoder: Decoder) -> GymFamily | None:
@@ -213,10 +223,15 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
-        loaded, bundled = _decoder(decoder)
         own_env = isinstance(env, str)
+        if not own_env and not isinstance(env, gym.Env):
+            raise TypeError(f"env must be a Gymnasium env or an env id, got {type(env).__name__}")
+        loaded, bundled = _decoder(decoder)
         if own_env:
             env = gym.make(env, render_mode="rgb_array") if render_mode else gym.make(env)
+        elif not _has_time_limit(env):
+            raise ValueError(f"{env} has no time limit, so an episode might never end: make it with gym.make of an "
+                             "id registered with max_episode_steps, or wrap it in gymnasium.wrappers.TimeLimit")
         elif render_mode and env.render_mode != "rgb_array":
             raise ValueError(f"to render, the task env must be made with render_mode='rgb_array', not "
                              f"{env.render_mode!r}")
@@ -364,8 +379,8 @@ class LatentVectorEnv(VectorEnv):
             task: Task | None = Task.from_id(env_id)
             single = gym.make(env_id)  # for its spaces
         else:
-            env_id, task = env, None
-            if env != family.env_id:
+            env_id, task = import_env_module(env), None  # the caller's own id may name its module
+            if env_id != family.env_id:
                 raise ValueError(f"the env is {env}; the decoder's policies are for {family.env_id}")
             single = family.make_env()
         self._problem = _LatentProblem(task, loaded, bundled, episodes, normalize_action, single.observation_space,

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ._io import atomic_write
+from ._io import atomic_write, safe_name
 from .dataset import PolicyDataset
 from .decoder import DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
@@ -127,8 +127,9 @@ def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT
     :mod:`latent_envs.device`)."""
     device = resolve_device(device)
     if dataset.policy_family is not decoder.family:  # one cached object per family and size
-        raise ValueError(f"dataset of {dataset.family_name}-{dataset.size} policies, decoder of "
-                         f"{decoder.card['family']}-{decoder.card['size']}")
+        ours, theirs = f"{dataset.family_name}-{dataset.size}", f"{decoder.card['family']}-{decoder.card['size']}"
+        same = " (the same id, another env profile: standardisation box, time limit or settings)" * (ours == theirs)
+        raise ValueError(f"dataset of {ours} policies, decoder of {theirs}{same}: pass the decoder's own dataset")
     tasks = list(family_spec(dataset.family).task_ids)
     codes = latent_grid(decoder, box, seed)
     latent = evaluate(tasks, decoder.decode(codes, device), policy=decoder.family, seed=seed, progress=progress,
@@ -176,8 +177,8 @@ def plot_landscapes(result: LatentEvaluation, folder: str | os.PathLike, title: 
                 if hasattr(ax, f"set_{axis}label") and (axis != "z" or k == 3):
                     getattr(ax, f"set_{axis}label")(name)
         ax.set_title(f"{title} {task}".strip(), fontsize=9)
-        path = folder / f"{task.removesuffix('-v0')}.png"
-        fig.savefig(path, dpi=100, bbox_inches="tight")
+        path = folder / f"{safe_name(task)}.png"
+        atomic_write(path, lambda tmp, fig=fig: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
         plt.close(fig)
         paths.append(path)
     return paths

@@ -42,12 +42,12 @@ import torch
 from tqdm.auto import tqdm
 
 from ._checks import check_integer
-from ._io import atomic_write, run_lock, writable_folder
+from ._io import atomic_write, run_lock, safe_name, writable_folder
 from .catalogue import find_task, parse_task_id
 from .decoder import load_decoder
 from .device import Device, resolve_device
 from .envs import LATENT_ID
-from .gym_family import GymFamily
+from .gym_family import GymFamily, import_env_module
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PGPE
 from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
@@ -144,11 +144,11 @@ def optimize(
         def make_env() -> gym.Env:
             return gym.make(find_task(task_id).env_id, render_mode="rgb_array")
     else:  # any Gymnasium env, through the generic latent env
-        if env_id != gym_family.env_id:
+        if import_env_module(env_id) != gym_family.env_id:
             raise ValueError(f"decoder {loaded!r} is for {gym_family.env_id}, not {env_id}")
-        latent_id, task_id, task = LATENT_ID, env_id, gym_family
-        kwargs = {"env": env_id, "decoder": loaded}
-        threshold = gym.spec(env_id).reward_threshold
+        latent_id, task_id, task = LATENT_ID, gym_family.env_id, gym_family
+        kwargs = {"env": task_id, "decoder": loaded}
+        threshold = gym.spec(gym_family.gym_id()).reward_threshold
 
         def make_env() -> gym.Env:
             return gym_family.make_env(render_mode="rgb_array")
@@ -165,7 +165,9 @@ def optimize(
     seed = check_integer("seed", seed, 0, seed_limit)
     dec = envs.decoder
     name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
-    out = Path(out) if out is not None else Path("runs/optimize") / f"{task_id.removesuffix('-v0')}-{algo}-seed{seed}"
+    if out is not None and not str(out):
+        raise ValueError("out must name the run's folder, got ''")
+    out = Path(out) if out is not None else Path("runs/optimize") / f"{safe_name(task_id)}-{algo}-seed{seed}"
 
     curve: list[dict[str, float]] = []
     used = 0
@@ -205,7 +207,7 @@ def optimize(
         final = score(solution, final_episodes, EVAL_SEED)
         space = envs.single_action_space
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
-        result = OptimizeResult(latent_id if gym_family is None else env_id, algo, name, seed,
+        result = OptimizeResult(latent_id if gym_family is None else task_id, algo, name, seed,
                                 envs.latent_code(action), action, final, used, curve, out, settings)
         params = dec.decode(result.latent_code, device)
         _save(result, params, time.perf_counter() - start, task_id, threshold)

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from ._checks import MAX_SEED, check_integer, check_memory
 from ._deprecation import deprecated
 from ._io import read_rows
 from .catalogue import FamilySpec, load_family
@@ -81,9 +82,17 @@ class MLPPolicyFamily:
         Policy ``index`` of ``seed`` is always the same vector (its generator is seeded with
         ``(seed, index)``), so a dataset can be stored as seed and indices.
         """
-        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
-        if idx.ndim != 1 or (idx.size and idx.min() < 0) or seed < 0:
-            raise ValueError("seed and indices must be non-negative integers")
+        seed = check_integer("seed", seed, 0, MAX_SEED)
+        count = len(indices) if hasattr(indices, "__len__") else 1
+        check_memory(f"{count:,} policies of {self.num_params:,} parameters", count * self.num_params * 4)
+        idx = np.atleast_1d(np.asarray(indices))
+        if idx.size and not (idx.dtype.kind in "iu" or (idx.dtype == object and all(
+                isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in idx.ravel()))):
+            raise ValueError(f"indices must be integers, got {idx.dtype} values")
+        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= MAX_SEED)):
+            raise ValueError(f"indices must be a 1-D sequence of integers in [0, 2**63), got {np.shape(indices)} "
+                             f"from {idx.min()} to {idx.max()}")
+        idx = idx.astype(np.int64)
         out = np.empty((idx.size, self.num_params), dtype=np.float32)
         for row, index in enumerate(idx):
             rng = np.random.default_rng((int(seed), int(index)))

@@ -25,13 +25,13 @@ import torch
 
 from . import __version__
 from ._deprecation import deprecated
-from ._io import atomic_write, run_lock
+from ._io import atomic_write, read_json, run_lock
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
 from .catalogue import FAMILY_NAMES
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
-from .gym_family import POLICY_SIZES, GymFamily, profile_env
+from .gym_family import POLICY_SIZES, GymFamily, import_env_module, profile_env, split_env_id
 from .policies import policy_family
 
 CHECKPOINT = "checkpoint.safetensors"
@@ -74,7 +74,15 @@ def pretrain(
         family, env = env, None
     if family is None and env is None:
         raise TypeError("pretrain() needs a family or an env, e.g. pretrain('mountaincar', 'medium', out=...)")
+    if not isinstance(out, (str, os.PathLike)) or not str(out):
+        raise ValueError(f"out must name the run's folder, got {out!r}")
+    if not isinstance(size, str):
+        raise ValueError(f"size must be a policy size name, got {size!r}")
+    if env is not None and not isinstance(env, str):
+        raise ValueError(f"env must be a Gymnasium id, got {env!r}")
     out = Path(out)
+    if config is not None and not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
     config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed)
     if config.epochs < 1:
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
@@ -120,8 +128,8 @@ def finished_run(out: str | os.PathLike, epochs: int) -> int | None:
 def _card_epochs(card: Path) -> int | None:
     """Epochs in the history of decoder card ``card``; None if there is no readable one."""
     try:
-        return len(json.loads(card.read_text())["history"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return len(read_json(card, "decoder card")["history"])
+    except (ValueError, KeyError, TypeError):
         return None
 
 
@@ -131,12 +139,13 @@ def env_profile(out: Path, env_id: str, size: str, seed: int, progress: bool | N
     family_file, probes_file = out / ENV_FILE, out / PROBES_FILE
     if family_file.exists() and probes_file.exists():
         try:
-            family = GymFamily.from_json(json.loads(family_file.read_text()))
+            family = GymFamily.from_json(read_json(family_file, "env profile"))
             states = np.load(probes_file, allow_pickle=False)
-        except (OSError, ValueError, UnicodeDecodeError) as error:
+        except (OSError, ValueError, EOFError) as error:
             raise ValueError(f"{out}: unreadable env profile ({error})") from None
-        if family.env_id != env_id:
+        if family.env_id != split_env_id(env_id)[1]:
             raise ValueError(f"{out} holds a run of {family.env_id}, not {env_id}; use another --out")
+        import_env_module(env_id)  # the user's own id: its module registers the env the run steps
         if states.ndim != 2 or states.shape[1] != family.observation_dim or not np.isfinite(states).all():
             raise ValueError(f"{probes_file}: not {family.observation_dim}-D finite probe states")
         return family, states

@@ -65,7 +65,7 @@ def rollout(
     total = len(seeds)
     width = max(1, min(num_envs or NUM_ENVS[vectorization], total))
     returns, lengths = np.zeros(total), np.zeros(total, dtype=np.int64)
-    envs = gym.make_vec(family.env_id, num_envs=width, vectorization_mode=vectorization, wrappers=[adapt],
+    envs = gym.make_vec(family.gym_id(), num_envs=width, vectorization_mode=vectorization, wrappers=[adapt],
                         vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED, "copy": False})
     episode = np.arange(width)  # the episode each sub-env runs; -1 once the queue is empty
     queued = width

@@ -121,7 +121,7 @@ def test_async_workers_give_the_sync_returns():
 def test_envs_the_method_cannot_drive_are_refused_naming_the_reason():
     with pytest.raises(ValueError, match="action space must be a 1-D Box"):
         profile_env("CartPole-v1")
-    with pytest.raises(ValueError, match="neither a latent-envs family nor a Gymnasium id"):
+    with pytest.raises(ValueError, match="not a registered Gymnasium env.*--gym-packages"):
         profile_env("NoSuchEnv-v9")
     gym.register("test/Endless-v0", entry_point=DictReach)
     with pytest.raises(ValueError, match="no time limit"):

@@ -334,8 +334,8 @@ def test_every_latent_task_has_default_and_paper_settings():
 
 @pytest.mark.parametrize("bad, message", [
     ({"algo": "adam"}, "unknown algorithm 'adam'"),
-    ({"popsize": 1}, "popsize must be an integer >= 2"),
-    ({"std_init": 0.0}, "std_init must be a positive number"),
+    ({"popsize": 1}, "popsize must be an integer from 2 to"),
+    ({"std_init": 0.0}, "std_init must be a finite number > 0"),
     ({"warm_start": 2, "warm_top": 3}, r"warm_top \(3\) cannot exceed warm_start \(2\)"),
     ({"algo": "sac", "warm_start": 4}, "a warm start needs a search with a starting point"),
 ])
@@ -351,7 +351,7 @@ def test_search_counts_may_be_numpy_integers_and_are_stored_as_python_ints():
     assert type(settings.popsize) is int and type(settings.generations) is int
     json.dumps(dataclasses.asdict(settings))  # summary.json holds them
     for bad in (True, 3.0, "3"):
-        with pytest.raises(ValueError, match=f"generations must be a positive integer, got {bad!r}"):
+        with pytest.raises(ValueError, match=f"generations must be an integer from 1 to .*, got {bad!r}"):
             SearchSettings(generations=bad)
 
 

@@ -658,7 +658,7 @@ def test_cli_pretrain_then_evaluate(tmp_path, capsys):
 
 @pytest.mark.parametrize("field, value", [("lr", 0.0), ("epochs", -1), ("holdout", 1.0), ("latent_dim", 0)])
 def test_invalid_training_settings_are_refused(field, value):
-    with pytest.raises(ValueError, match=f"invalid training settings: {field}="):
+    with pytest.raises(ValueError, match=f"invalid training settings: {field} must be"):
         TrainConfig(**{field: value})
 
 

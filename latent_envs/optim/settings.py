@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
-from .._checks import check_integer
+from .._checks import check_integer, check_number
 
 if TYPE_CHECKING:
     from ..catalogue import TaskSpec
@@ -36,6 +36,11 @@ ALGOS = ("pgpe", "cma", "ppo", "sac")
 STARTED = ("pgpe", "cma")
 SETTINGS = ("default", "paper")
 SettingsName = Literal["default", "paper"]
+#: the bounds of each integer setting, ``[low, high]``: what a command line or a file may ask for
+BOUNDS = {"popsize": (2, 10_000), "generations": (1, 1_000_000), "warm_start": (0, 1_000_000),
+          "warm_top": (0, 1_000_000), "warm_episodes": (1, 10_000), "restarts": (0, 1_000)}
+#: the largest step size or learning rate a setting may hold
+MAX_RATE = 1e3
 
 
 @dataclass(frozen=True)
@@ -62,13 +67,10 @@ class SearchSettings:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
-        for name, low in (("popsize", 2), ("generations", 1), ("warm_start", 0), ("warm_top", 0),
-                          ("warm_episodes", 1), ("restarts", 0)):
-            object.__setattr__(self, name, check_integer(name, getattr(self, name), low))
+        for name, (low, high) in BOUNDS.items():
+            object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
         for name in ("std_init", "center_lr", "std_lr", "center_lr_final"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < value < float("inf"):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+            check_number(name, getattr(self, name), high=MAX_RATE)
         if self.warm_top > self.warm_start:
             raise ValueError(f"warm_top ({self.warm_top}) cannot exceed warm_start ({self.warm_start})")
         if self.restarts and self.warm_top < self.restarts + 1:
@@ -81,10 +83,15 @@ class SearchSettings:
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], where: str) -> SearchSettings:
         """Settings from a catalogue entry; unknown keys are refused, naming ``where``."""
+        if not isinstance(raw, Mapping):
+            raise ValueError(f"{where}: search settings must be an object, got {type(raw).__name__}")
         unknown = set(raw) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
-            raise ValueError(f"{where}: unknown search settings {sorted(unknown)}")
-        return cls(**raw)
+            raise ValueError(f"{where}: unknown search settings {sorted(map(str, unknown))}")
+        try:
+            return cls(**raw)
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
 
     def replace(self, **changes: Any) -> SearchSettings:
         """A copy with ``changes``; a warm start is dropped when the algorithm cannot start from a point."""
