@@ -30,8 +30,10 @@ registered says which module to import (``--gym-packages`` on the command line).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
+import io
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -91,8 +93,9 @@ def registered_id(env_id: str, module: str | None = None) -> str:
     first use); a ValueError that says which module to import if it is not."""
     if env_id not in gym.registry:
         for package in KNOWN_PACKAGES:
-            try:
-                gym.register_envs(importlib.import_module(package))
+            try:  # its import prints a notice of its own versions' history on stderr: not the user's concern
+                with contextlib.redirect_stderr(io.StringIO()):
+                    gym.register_envs(importlib.import_module(package))
             except ImportError:
                 continue
     if env_id not in gym.registry:

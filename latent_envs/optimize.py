@@ -54,6 +54,8 @@ from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search
 from .policies import MLPPolicyFamily
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
+#: the most episodes of the final and of each curve evaluation
+MAX_EPISODES = 1_000_000
 #: evaluation episodes start from seeds at and above this; the latent envs draw training seeds below it
 EVAL_SEED = 2**31
 
@@ -153,8 +155,8 @@ def optimize(
         def make_env() -> gym.Env:
             return gym_family.make_env(render_mode="rgb_array")
     settings = _settings(settings, task, algo, generations, warm_start)
-    check_integer("final_episodes", final_episodes, 1)
-    check_integer("curve_episodes", curve_episodes, 0)
+    check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
+    check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
     if video is not None:
         _check_video(Path(video), task_id, make_env)

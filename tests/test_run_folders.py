@@ -110,8 +110,8 @@ def test_the_checkpoint_round_trips_adam_and_the_plateau_schedule_exactly(tmp_pa
     gen = torch.Generator().manual_seed(3)
     torch.randperm(10, generator=gen)
     best = {k: v + 1 for k, v in model.state_dict().items()}
-    save_checkpoint(tmp_path / "c.st", model, optimizer, scheduler, gen, [{"epoch": 1, "train": 0.2, "holdout": 0.1, "lr": 5e-3}], best,
-                    {"config": {}, "dataset": []})
+    record = {"epoch": 1, "train": 0.2, "holdout": 0.1, "lr": 5e-3}
+    save_checkpoint(tmp_path / "c.st", model, optimizer, scheduler, gen, [record], best, {"config": {}, "dataset": []})
     tensors, meta = load_checkpoint(tmp_path / "c.st")
     assert meta["scheduler"] == scheduler.state_dict() and optimizer.param_groups[0]["lr"] == 2.5e-3
     twin = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ELU(), torch.nn.Linear(4, 2))
@@ -119,7 +119,7 @@ def test_the_checkpoint_round_trips_adam_and_the_plateau_schedule_exactly(tmp_pa
     sched2 = torch.optim.lr_scheduler.ReduceLROnPlateau(opt2, factor=0.5, patience=0)
     gen2 = torch.Generator()
     history, best2 = _restore(tmp_path / "c.st", tensors, meta, twin, opt2, sched2, gen2)
-    assert history == [{"epoch": 1, "train": 0.2, "holdout": 0.1, "lr": 5e-3}] and sched2.state_dict() == scheduler.state_dict()
+    assert history == [record] and sched2.state_dict() == scheduler.state_dict()
     assert all(torch.equal(best2[k], best[k]) for k in best)
     want, got = optimizer.state_dict(), opt2.state_dict()
     assert [dict(g, betas=list(g["betas"])) for g in want["param_groups"]] == [
