@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._checks import MAX_SEED, check_integer
 from .catalogue import FAMILY_NAMES, load_family
 
 if TYPE_CHECKING:
@@ -31,9 +34,12 @@ def _check_counts(args: argparse.Namespace, **lows: int) -> None:
 
 def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
+    from .dataset import MAX_POLICIES
     from .device import resolve_device
 
     _check_counts(args, n=1, episodes=1, seed=0)
+    check_integer("--n", args.n, 1, MAX_POLICIES + 1)
+    check_integer("--seed", args.seed, 0, MAX_SEED)
     device = resolve_device(args.device)
     family = policy_family(args.family, args.size)
     tasks = list_tasks(args.family) if args.task is None else args.task
@@ -412,8 +418,22 @@ def _import_gym_packages(modules: Sequence[str]) -> None:
             raise ValueError(f"--gym-packages {module}: cannot import it ({error})") from None
 
 
+#: set by SIGTERM, which then stops the command as Ctrl-C does (Ray turns any other exception a
+#: signal handler raises while it waits into a KeyboardInterrupt of its own, or drops it)
+_TERMINATED = threading.Event()
+
+
+def _terminate(signum: int, frame: object) -> None:
+    _TERMINATED.set()
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    handler = signal.getsignal(signal.SIGTERM)
+    if handler is signal.SIG_DFL and threading.current_thread() is threading.main_thread():
+        _TERMINATED.clear()  # SIGTERM ends the command as Ctrl-C does: locks released, a local Ray shut down
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         _import_gym_packages(args.gym_packages)
         return args.run(args)
@@ -428,8 +448,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        if _TERMINATED.is_set():
+            print("latent-envs: terminated", file=sys.stderr)
+            return 128 + signal.SIGTERM
         print("latent-envs: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if signal.getsignal(signal.SIGTERM) is _terminate:
+            signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

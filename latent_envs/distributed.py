@@ -15,7 +15,9 @@
 
 Ray: an initialised Ray is used as it is; otherwise ``ray.init(address)`` joins a cluster
 (``"auto"``: the one ``ray start`` runs on this machine), or, without ``address``, a local Ray
-starts with ``num_cpus`` CPUs (default all). Every task takes one CPU and runs torch on one
+starts with ``num_cpus`` CPUs (default all) and is shut down when the process exits (on SIGINT
+and SIGTERM too; a SIGTERM handler of the caller's own, such as the command line's, stays in
+place). Every task takes one CPU and runs torch on one
 thread. Workers import ``latent_envs``: on a cluster, install it on every node; output folders
 must be on a file system that every node sees.
 """
@@ -26,6 +28,8 @@ import functools
 import itertools
 import json
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
@@ -37,8 +41,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ._checks import check_integer
-from ._io import atomic_write, writable_folder
+from ._checks import MAX_SEED, check_integer
+from ._io import atomic_write, read_json, safe_name, writable_folder
 from .catalogue import NAMESPACE, find_task
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .decoder import load_decoder
@@ -53,6 +57,10 @@ _INSTALL = "pip install 'latent-envs[ray]'"
 _SHARD_BYTES = 256 * 2**20
 #: the settings of a grid run, beside its outputs
 RUN_SPEC = "run.json"
+#: the most CPUs of a local Ray
+MAX_CPUS = 4096
+#: the most seeds a grid takes
+MAX_SEEDS = 10_000
 
 
 def connect(address: str | None = None, num_cpus: int | None = None) -> ModuleType:
@@ -62,16 +70,19 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> ModuleTy
         import ray
     except ImportError:
         raise ValueError(f"this needs Ray: {_INSTALL}") from None
+    if num_cpus is not None:
+        check_integer("num_cpus", num_cpus, 1, MAX_CPUS + 1)
     if ray.is_initialized():
         return ray
     if address is not None and num_cpus is not None:
         raise ValueError("num_cpus is for a local Ray; a cluster at an address has its own CPUs")
-    if num_cpus is not None:
-        check_integer("num_cpus", num_cpus)
+    handler = signal.getsignal(signal.SIGTERM)
     try:
         ray.init(address=address, num_cpus=num_cpus, include_dashboard=False)
     except ConnectionError as error:
         raise ValueError(f"cannot connect to a Ray cluster at {address!r}: {error}") from None
+    if callable(handler) and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)  # ray.init replaces it with one that dumps a stack and aborts
     return ray
 
 
@@ -319,14 +330,14 @@ class GridRun:
     def name(self) -> str:
         """Its folder in the grid: ``<Task>[-<decoder>]-<search>-seed<seed>``, the search being
         the settings' name, the algorithm's, or both (``cma``, ``paper``, ``pgpe-paper``)."""
-        task = (_latent_id(self.env_id)[1] if self.env_id.startswith(NAMESPACE) else self.env_id).removesuffix("-v0")
+        task = _latent_id(self.env_id)[1] if self.env_id.startswith(NAMESPACE) else self.env_id
         decoder = ""
         if self.decoder is not None:
             path = Path(self.decoder)
             decoder = "-" + (path.parent.name if path.suffix in (".json", ".safetensors") else path.name)
         search = "-".join(x for x in (self.algo, None if self.algo and self.settings == "default" else self.settings)
                           if x)
-        return f"{task}{decoder}-{search}-seed{self.seed}"
+        return safe_name(f"{task.removesuffix('-v0')}{decoder}-{search}-seed{self.seed}")
 
 
 @dataclass(frozen=True)
@@ -351,14 +362,21 @@ def grid(tasks: Sequence[str], algorithms: Sequence[str] | None = None, seeds: S
 
 
 def parse_seeds(values: Sequence[str]) -> list[int]:
-    """Seeds from ``"3"`` and ``"0-9"`` (both ends included), in order, each once."""
-    seeds: list[int] = []
+    """Seeds from ``"3"`` and ``"0-9"`` (both ends included), in order, each once; at most
+    :data:`MAX_SEEDS` of them."""
+    seeds: dict[int, None] = {}
     for value in values:
         low, dash, high = value.partition("-")
-        if not low.isdigit() or (dash and not high.isdigit()) or (dash and int(high) < int(low)):
+        if not low.isascii() or not low.isdigit() or (dash and not (high.isascii() and high.isdigit())) or (
+                dash and int(high) < int(low)):
             raise ValueError(f"seeds are non-negative integers or ranges like 0-9, got {value!r}")
-        seeds += range(int(low), int(high if dash else low) + 1)
-    return list(dict.fromkeys(seeds))
+        first, last = int(low), int(high if dash else low)
+        if last >= MAX_SEED:
+            raise ValueError(f"seeds must be below 2**63, got {value!r}")
+        if len(seeds) + last - first + 1 > MAX_SEEDS:
+            raise ValueError(f"a grid takes at most {MAX_SEEDS:,} seeds; {' '.join(values)} gives more")
+        seeds.update(dict.fromkeys(range(first, last + 1)))
+    return list(seeds)
 
 
 def run_grid(
@@ -385,11 +403,13 @@ def run_grid(
     if len(set(names)) < len(names):
         twice = sorted({name for name in names if names.count(name) > 1})
         raise ValueError(f"runs with the same folder name: {', '.join(twice)}")
+    for decoder in dict.fromkeys(run.decoder for run in runs if run.decoder is not None):
+        load_decoder(_absolute(decoder))  # a missing or damaged decoder is refused before anything runs
     out = writable_folder(out, "the grid folder").resolve()
     folders = [out / name for name in names]
     finished = [_finished(folder, run, overwrite) for folder, run in zip(folders, runs, strict=True)]
     outcomes: list[RunOutcome | None] = [
-        RunOutcome(run, folder, "skipped", json.loads((folder / "summary.json").read_text())) if done else None
+        RunOutcome(run, folder, "skipped", _summary(folder)) if done else None
         for run, folder, done in zip(runs, folders, finished, strict=True)]
     todo = [i for i, done in enumerate(finished) if not done]
     if todo:
@@ -414,8 +434,10 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
     outputs = [name for name in OUTPUTS if (folder / name).exists()]
     if spec.exists():
         try:
-            same = json.loads(spec.read_text()) == asdict(run)
-        except (OSError, ValueError):
+            same = read_json(spec, "grid run's settings") == asdict(run)
+        except ValueError as error:
+            if not overwrite:
+                raise ValueError(f"{error}; pass overwrite (--overwrite) to run it again") from None
             same = False
     else:
         same = not outputs
@@ -425,9 +447,11 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
     if not same or len(outputs) < len(OUTPUTS):
         return False
     try:  # the settings a name stands for may have changed since (a new release's defaults)
-        ran = json.loads((folder / "summary.json").read_text()).get("settings", {})
-    except (OSError, ValueError):
-        ran = {}
+        ran = _summary(folder).get("settings")
+    except ValueError:
+        return False  # a damaged output: the run is not finished, and runs again
+    if not isinstance(ran, dict):
+        return False
     now = asdict(_run_settings(run))
     changed = [f"{k} {ran.get(k)!r} -> {v!r}" for k, v in now.items() if ran.get(k) != v]
     if changed and not overwrite:
@@ -458,4 +482,12 @@ def _optimize_run(run: GridRun, decoder: str | None, folder: str) -> dict[str, A
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
              curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start,
              settings=run.settings)
-    return json.loads((path / "summary.json").read_text())
+    return _summary(path)
+
+
+def _summary(folder: Path) -> dict[str, Any]:
+    """A grid run's ``summary.json``; a ValueError naming it if it is damaged."""
+    summary = read_json(folder / "summary.json", "run summary")
+    if not isinstance(summary, dict):
+        raise ValueError(f"{folder / 'summary.json'}: the run summary is not a JSON object")
+    return summary

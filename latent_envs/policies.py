@@ -83,7 +83,10 @@ class MLPPolicyFamily:
         ``(seed, index)``), so a dataset can be stored as seed and indices.
         """
         seed = check_integer("seed", seed, 0, MAX_SEED)
-        count = len(indices) if hasattr(indices, "__len__") else 1
+        try:
+            count = len(indices) if hasattr(indices, "__len__") else 1
+        except OverflowError:  # a range of 2**63 or more
+            raise ValueError("indices name more policies than any machine holds") from None
         check_memory(f"{count:,} policies of {self.num_params:,} parameters", count * self.num_params * 4)
         idx = np.atleast_1d(np.asarray(indices))
         if idx.size and not (idx.dtype.kind in "iu" or (idx.dtype == object and all(

@@ -96,3 +96,9 @@ def test_deprecated_api_spellings_warn_and_still_work():
         assert policy_family("hopper").env_family == "hopper"
     with pytest.warns(DeprecationWarning, match=r"pretrain\(env=<family>\) is deprecated"), pytest.raises(ValueError):
         latent_envs.pretrain(env="hopper", size="huge")  # warns, then refuses the size before writing
+
+
+def test_version_and_python_dash_m():
+    proc = subprocess.run([sys.executable, "-m", "latent_envs", "--version"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"latent-envs {latent_envs.__version__}", proc

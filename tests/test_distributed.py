@@ -99,9 +99,13 @@ def test_without_ray_the_error_names_the_extra(monkeypatch):
 
 def test_parse_seeds():
     assert parse_seeds(["0-3", "7", "2"]) == [0, 1, 2, 3, 7]
-    for wrong in ("a", "3-1", "-2", "1-"):
+    for wrong in ("a", "3-1", "-2", "1-", "\u0663"):  # U+0663 is a digit to str.isdigit, not to int()
         with pytest.raises(ValueError, match="ranges like 0-9"):
             parse_seeds([wrong])
+    with pytest.raises(ValueError, match="a grid takes at most 10,000 seeds; 0-100000000000 gives more"):
+        parse_seeds(["0-100000000000"])
+    with pytest.raises(ValueError, match="seeds must be below 2"):
+        parse_seeds([str(2**63)])
 
 
 def mtimes(folder: Path) -> dict[str, float]:
@@ -155,6 +159,22 @@ def test_a_finished_run_whose_settings_name_now_means_other_settings_is_not_take
     assert [o.status for o in run_grid(runs, out, progress=False)] == ["skipped"]
 
 
+def test_damaged_grid_records_are_named_or_run_again(tmp_path):
+    out, runs = tmp_path / "grid", grid(["MountainCarStandard-v0"], seeds=[0], **TINY)
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]
+    folder = out / runs[0].name
+    (folder / "summary.json").write_text('{"settings": ')  # a damaged output: the run is unfinished
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]
+    assert json.loads((folder / "summary.json").read_text())["settings"]["algo"] == "pgpe"
+    (folder / RUN_SPEC).write_text("[" * 100_000)
+    with pytest.raises(ValueError, match=rf"{RUN_SPEC}: grid run's settings is corrupt \(nested too deeply\); "
+                                         r"pass overwrite \(--overwrite\) to run it again"):
+        run_grid(runs, out, progress=False)
+    assert [o.status for o in run_grid(runs, out, progress=False, overwrite=True)] == ["finished"]
+    with pytest.raises(FileNotFoundError, match="no decoder at"):
+        run_grid(grid(["MountainCarStandard-v0"], seeds=[0], decoder=str(tmp_path / "none"), **TINY), out)
+
+
 def test_grid_runs_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="unknown algorithm 'adam'"):
         grid(["MountainCarStandard-v0"], ["adam"])
@@ -174,10 +194,10 @@ def test_a_grid_run_of_any_env_needs_its_decoder_and_is_named_by_both():
 
 
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
-    runs = [GridRun("MountainCarStandard-v0", decoder="no-such-decoder", **TINY),
+    runs = [GridRun("MountainCarStandard-v0", decoder="hopper-medium-5d", **TINY),  # a decoder of another family
             GridRun("MountainCarSpeed-v0", **TINY)]
     first, second = run_grid(runs, tmp_path, progress=False)
-    assert first.status == "failed" and "no-such-decoder" in first.error
+    assert first.status == "failed" and "hopper" in first.error, first.error
     assert second.status == "finished" and second.summary["final_episodes"] == 2
 
 
@@ -260,3 +280,50 @@ def test_a_killed_grid_resumes_only_its_unfinished_runs(tmp_path):
         r.name: "skipped" if r.name in done else "finished" for r in runs}, [o.error for o in outcomes]
     assert {name: mtimes(out / name) for name in done} == before
     assert finished() == {r.name for r in runs}
+
+
+def descendants(pid: int) -> set[int]:
+    """The live processes descended from ``pid`` (Ray's workers start sessions of their own)."""
+    parent: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
+        except (OSError, ValueError):
+            continue
+        if state != "Z":
+            parent[int(stat.parent.name)] = int(ppid)
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {child for child, p in parent.items() if p in frontier} - found
+        found |= frontier
+    return found
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
+    out = tmp_path / "grid"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "latent_envs", "grid", "--tasks", "MountainCarStandard-v0", "--seeds", "0-1",
+         "--generations", "1000", "--settings", "paper", "--num-cpus", "2", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(out.glob(f"*/{RUN_SPEC}"))) < 2 or not any(  # Ray is up and its workers hold the runs
+                (p / LOCK_NAME).exists() and (p / LOCK_NAME).stat().st_size for p in out.iterdir()):
+            assert proc.poll() is None and time.monotonic() < deadline, "the grid ended or stalled"
+            time.sleep(0.1)
+        ray_processes = descendants(proc.pid)
+        assert len(ray_processes) >= 4  # Ray's servers, agents and two workers
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            kill_session(proc.pid)
+    assert proc.returncode == 128 + sig, err
+    assert err.strip().splitlines()[-1] == ("latent-envs: terminated" if sig == signal.SIGTERM
+                                            else "latent-envs: interrupted"), err
+    assert "Traceback" not in err and "SIGTERM received" not in err, err
+    deadline = time.monotonic() + 30
+    while left := ray_processes & descendants(1):
+        assert time.monotonic() < deadline, f"Ray processes {sorted(left)} outlived the grid"
+        time.sleep(0.2)

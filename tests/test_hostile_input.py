@@ -234,7 +234,7 @@ def test_a_damaged_card_is_one_line(finished, tmp_path, capsys, damage):
 
 
 BAD_COMMANDS = {
-    "random --n 1e12": (["random", "--n", str(10**12)], "more than this machine's"),
+    "random --n 1e9": (["random", "--n", str(10**9)], "more than this machine's"),
     "random --episodes 1e11": (["random", "--n", "10", "--episodes", str(10**11)], "more than this machine's"),
     "pretrain --latent-dim 1e9": (
         ["pretrain", "--family", "mountaincar", "--latent-dim", str(10**9), "--out", "{tmp}/r"],
@@ -256,6 +256,13 @@ BAD_COMMANDS = {
     "optimize --final-episodes 1e15": (["optimize", "--generations", "1", "--final-episodes", str(10**15),
                                         "--out", "{tmp}/o"], "final_episodes must be an integer from 1 to 1,000,000"),
     "--gym-packages nomodule": (["tasks", "--gym-packages", "nomodule_xyz"], "--gym-packages nomodule_xyz: cannot"),
+    "grid --seeds 0-1e11": (["grid", "--tasks", "MountainCarStandard-v0", "--seeds", "0-100000000000", "--out",
+                             "{tmp}/g"], "a grid takes at most 10,000 seeds"),
+    "grid --num-cpus 1e12": (["grid", "--tasks", "MountainCarStandard-v0", "--num-cpus", str(10**12), "--out",
+                              "{tmp}/g"], "num_cpus must be an integer from 1 to 4,096"),
+    "grid --decoder missing": (["grid", "--tasks", "MountainCarStandard-v0", "--decoder", "{tmp}/none", "--out",
+                                "{tmp}/g"], "no decoder at"),
+    "random --n 1e30": (["random", "--n", str(10**30)], "--n must be an integer from 1 to 1,000,000,000"),
 }
 
 

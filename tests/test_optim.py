@@ -206,7 +206,7 @@ def test_an_unwritable_output_folder_fails_before_the_search(monkeypatch, capsys
 @pytest.mark.parametrize("seed", [-1, 2**31, 2**63 - 2, True, 1.5])
 def test_seeds_out_of_range_are_refused_by_name(tmp_path, monkeypatch, seed):
     no_search(monkeypatch)
-    with pytest.raises(ValueError, match=r"seed must be an integer in \[0, "):
+    with pytest.raises(ValueError, match=r"seed must be an integer from 0 to "):
         optimize(generations=1, seed=seed, out=tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
