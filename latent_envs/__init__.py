@@ -17,22 +17,16 @@ and its latent twin, whose action is a latent code of a bundled decoder::
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("latent-envs")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
-
-from .catalogue import FAMILY_NAMES, find_task, load_family  # noqa: E402
-from .dataset import PolicyDataset, generate_dataset  # noqa: E402
-from .decoder import Decoder, list_pretrained, load_decoder  # noqa: E402
-from .engine import Evaluation, evaluate  # noqa: E402
-from .envs import register_tasks  # noqa: E402
-from .latent_env import LatentActionEnv, LatentVectorEnv  # noqa: E402
-from .latent_space import evaluate_latent  # noqa: E402
-from .policies import MLPPolicyFamily, policy_family  # noqa: E402
-from .pretrain import pretrain  # noqa: E402
+from ._version import __version__
+from .catalogue import FAMILY_NAMES, find_task, load_family
+from .dataset import PolicyDataset, generate_dataset
+from .decoder import Decoder, list_pretrained, load_decoder
+from .engine import Evaluation, evaluate
+from .envs import register_tasks
+from .latent_env import LatentActionEnv, LatentVectorEnv
+from .latent_space import evaluate_latent
+from .policies import MLPPolicyFamily, policy_family
+from .pretrain import pretrain
 
 
 def list_tasks(family: str | None = None, latent: bool = False) -> list[str]:

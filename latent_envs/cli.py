@@ -67,25 +67,19 @@ def _random(args: argparse.Namespace) -> int:
 
 
 def _pretrain(args: argparse.Namespace) -> int:
-    from .autoencoder import TrainConfig
     from .device import resolve_device
     from .pretrain import finished_run, pretrain
 
     device = resolve_device(args.device)
-    if args.env in FAMILY_NAMES:
-        print(f"latent-envs: --env {args.env} is deprecated for a catalogue family: use --family {args.env}",
-              file=sys.stderr)
-        args.family, args.env = args.env, None
     if args.family is None and args.env is None:
         raise ValueError(f"pretrain needs --family ({', '.join(FAMILY_NAMES)}) or --env (a Gymnasium id)")
     if args.family is not None and args.env is not None:
         raise ValueError("pretrain takes --family or --env, not both")
-    config = TrainConfig(epochs=args.epochs, lr=args.lr)
     start = time.perf_counter()
     done = finished_run(args.out, args.epochs) if Path(args.out).is_dir() else None
     decoder = pretrain(args.family, args.size, args.n, args.latent_dim, args.seed, args.out,
-                       keep=args.keep, k=args.knn, config=config, progress=not args.quiet, env=args.env,
-                       device=device)
+                       keep=args.keep, k=args.knn, progress=not args.quiet, env=args.env, epochs=args.epochs,
+                       lr=args.lr, device=device)
     losses = decoder.card["losses"]
     if done is not None:
         print(f"{args.out} holds a finished run ({done} epochs) of {decoder!r}: left untouched "
@@ -217,30 +211,15 @@ def _tasks(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Renamed(argparse.Action):
-    """An old spelling of an option: it sets the new one's value and says it is deprecated."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
-                 option_string: str | None = None) -> None:
-        new = "--" + self.dest
-        print(f"latent-envs: {option_string} is deprecated and will be removed in the next release: use {new}",
-              file=sys.stderr)
-        setattr(namespace, self.dest, values)
-
-
 def _family_options(parser: argparse.ArgumentParser, any_env: bool) -> None:
-    """``--family`` and ``--size``, and their deprecated spelling ``--policy``; with ``any_env``,
-    ``--env``, a Gymnasium id (the command checks that one of ``--family`` and ``--env`` is
-    given), else ``--env`` is the deprecated spelling of ``--family``."""
+    """``--family`` and ``--size``; with ``any_env``, ``--env``, a Gymnasium id (the command
+    checks that one of ``--family`` and ``--env`` is given)."""
     parser.add_argument("--family", choices=FAMILY_NAMES, default=None if any_env else "mountaincar",
                         help="catalogue family" + (" (or --env)" if any_env else " (default mountaincar)"))
     if any_env:
         parser.add_argument("--env", help="any Gymnasium id with a Box action space instead of a family, "
                             "e.g. Pendulum-v1 (its own reward is the task)")
-    else:
-        parser.add_argument("--env", dest="family", choices=FAMILY_NAMES, action=_Renamed, help=argparse.SUPPRESS)
-    parser.add_argument("--size", default="medium", help="policy size: small, medium or large")
-    parser.add_argument("--policy", dest="size", action=_Renamed, help=argparse.SUPPRESS)
+    parser.add_argument("--size", default="medium", help="policy size: small, medium or large (default medium)")
 
 
 def _device_option(parser: argparse.ArgumentParser, what: str) -> None:
@@ -265,7 +244,7 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from ._version import __version__
     from .autoencoder import TrainConfig
     from .optimize import ALGOS, QUICK_TRIAL
 
@@ -290,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     _family_options(random, any_env=False)
     random.add_argument("--n", type=int, default=10_000, help="number of policies (default 10000)")
     random.add_argument("--episodes", type=int, default=1, help="episodes per policy")
-    random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes")
+    random.add_argument("--seed", type=int, default=0, help="seed of the policies and the episodes (default 0)")
     random.add_argument("--task", nargs="+", help="task ids (default: every task of the family)")
     _device_option(random, "the policy forward runs")
     random.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -309,11 +288,12 @@ def build_parser() -> argparse.ArgumentParser:
         "With --env, any Gymnasium env is profiled first (standardisation, probe states).",
     )
     _family_options(pre, any_env=True)
-    pre.add_argument("--n", type=int, default=10_000, help="policies generated before filtering")
-    pre.add_argument("--latent-dim", type=int, default=2, help="latent dimension k")
-    pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training")
-    pre.add_argument("--keep", type=float, default=0.9, help="fraction of the most novel policies kept")
-    pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score")
+    pre.add_argument("--n", type=int, default=10_000, help="policies generated before filtering (default %(default)s)")
+    pre.add_argument("--latent-dim", type=int, default=2, help="latent dimension k (default %(default)s)")
+    pre.add_argument("--seed", type=int, default=0, help="seed of the dataset and the training (default 0)")
+    pre.add_argument("--keep", type=float, default=0.9,
+                     help="fraction of the most novel policies kept (default %(default)s)")
+    pre.add_argument("--knn", type=int, default=15, help="neighbours of the novelty score (default %(default)s)")
     pre.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="training epochs (default 50, the paper's)")
     pre.add_argument(
         "--lr",

@@ -24,7 +24,6 @@ import numpy as np
 import torch
 
 from ._checks import MAX_SEED, check_integer, check_memory
-from ._deprecation import deprecated
 from ._io import read_rows
 from .catalogue import FamilySpec, load_family
 from .gym_family import GymFamily
@@ -68,12 +67,6 @@ class MLPPolicyFamily:
 
     def __repr__(self) -> str:
         return f"MLPPolicyFamily({self.family!r}, {self.size!r}: {list(self.hidden)}, P={self.num_params})"
-
-    @property
-    def env_family(self) -> str:
-        """Deprecated spelling of :attr:`family`."""
-        deprecated("MLPPolicyFamily.env_family", "MLPPolicyFamily.family")
-        return self.family
 
     # -- parameters ---------------------------------------------------------------------------
     def init(self, seed: int, indices: int | Sequence[int] | np.ndarray) -> np.ndarray:
@@ -258,16 +251,9 @@ def family_spec(family: str | FamilySpec | GymFamily) -> FamilySpec | GymFamily:
     return load_family(family) if isinstance(family, str) else family
 
 
-def policy_family(family: str | GymFamily | None = None, size: str = "medium", *,
-                  env_family: str | None = None) -> MLPPolicyFamily:
+def policy_family(family: str | GymFamily, size: str = "medium") -> MLPPolicyFamily:
     """The (cached) :class:`MLPPolicyFamily` of ``family`` (a catalogue name or a
-    :class:`~latent_envs.gym_family.GymFamily`) and ``size`` (``env_family``: the deprecated
-    spelling of ``family``)."""
-    if env_family is not None:
-        deprecated("policy_family(env_family=...)", "policy_family(family=...)")
-        family = env_family
-    if family is None:
-        raise TypeError("policy_family() needs a family, e.g. policy_family('mountaincar', 'medium')")
+    :class:`~latent_envs.gym_family.GymFamily`) and ``size``."""
     return _policy_family(family, size)
 
 

@@ -23,11 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import __version__
-from ._deprecation import deprecated
 from ._io import atomic_write, read_json, run_lock
+from ._version import __version__
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
-from .catalogue import FAMILY_NAMES
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
@@ -38,7 +36,6 @@ CHECKPOINT = "checkpoint.safetensors"
 #: an env outside the catalogue: its GymFamily (JSON) and probe states (.npy), measured once per run
 ENV_FILE, PROBES_FILE = "env.json", "probes.npy"
 #: the pickle checkpoint of latent-envs 0.1, never loaded
-LEGACY_CHECKPOINT = "checkpoint.pt"
 
 
 def pretrain(
@@ -54,6 +51,8 @@ def pretrain(
     progress: bool | None = None,
     *,
     env: str | None = None,
+    epochs: int | None = None,
+    lr: float | None = None,
     device: Device = "cpu",
 ) -> Decoder:
     """Run (or resume) the pipeline for a catalogue ``family``, or for any Gymnasium ``env``
@@ -62,16 +61,13 @@ def pretrain(
     An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.gym_family.profile_env`:
     its standardisation box, its probe states), into ``out/env.json`` and ``out/probes.npy``;
     its one task is the env's own reward. ``config`` holds the training settings other than
-    ``latent_dim`` and ``seed``, which always come from the arguments of the same name. ``device``
+    ``latent_dim`` and ``seed``, which always come from the arguments of the same name, as do
+    ``epochs`` and ``lr`` where given. ``device``
     is where the dataset's policy forward and the training run (see :mod:`latent_envs.device`);
-    checkpoints hold CPU tensors, so a run resumes on any device. A catalogue family's name as
-    ``env`` is the deprecated spelling of ``family``.
+    checkpoints hold CPU tensors, so a run resumes on any device.
     """
     if env is not None and family is not None:
         raise TypeError("pretrain() takes a family or an env, not both")
-    if env is not None and env in FAMILY_NAMES:
-        deprecated("pretrain(env=<family>)", "pretrain(family=<family>)")
-        family, env = env, None
     if family is None and env is None:
         raise TypeError("pretrain() needs a family or an env, e.g. pretrain('mountaincar', 'medium', out=...)")
     if not isinstance(out, (str, os.PathLike)) or not str(out):
@@ -83,7 +79,8 @@ def pretrain(
     out = Path(out)
     if config is not None and not isinstance(config, TrainConfig):
         raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
-    config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed)
+    overrides = {name: value for name, value in (("epochs", epochs), ("lr", lr)) if value is not None}
+    config = replace(config or TrainConfig(), latent_dim=latent_dim, seed=seed, **overrides)
     if config.epochs < 1:
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
     if family is not None:
@@ -93,9 +90,6 @@ def pretrain(
     check_recipe(n, keep, k)
     device = resolve_device(device)
     with run_lock(out):
-        if (out / LEGACY_CHECKPOINT).exists() and not (out / CHECKPOINT).exists():
-            raise ValueError(f"{out / LEGACY_CHECKPOINT}: a pickle checkpoint of an older latent-envs, never loaded "
-                             "(unsafe); remove it to train afresh, or use another --out")
         states = None
         if env is not None:
             family, states = env_profile(out, env, size, seed, progress)

@@ -75,27 +75,16 @@ def test_evaluate_with_unwritable_plots_fails_before_writing_the_card(tmp_path, 
     assert "/proc/x" in capsys.readouterr().err and (out / CARD).read_bytes() == card
 
 
-def test_family_and_size_with_their_deprecated_spellings(capsys, tmp_path):
+def test_family_and_size_options(capsys, tmp_path):
     assert main(["random", "--family", "reacher", "--size", "small", "--n", "4", "--quiet"]) == 0
-    new = capsys.readouterr()
-    assert "small policies" in new.out and "on reacher" in new.out and "deprecated" not in new.err
-    assert main(["random", "--env", "reacher", "--policy", "small", "--n", "4", "--quiet"]) == 0
-    old = capsys.readouterr()
-    assert old.out.splitlines()[0] == new.out.splitlines()[0]
-    assert "--env is deprecated" in old.err and "use --family" in old.err and "--policy is deprecated" in old.err
+    assert "small policies" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # the old spellings are gone
+        main(["random", "--env", "reacher", "--policy", "small", "--n", "4", "--quiet"])
+    assert "unrecognized arguments: --env reacher --policy small" in capsys.readouterr().err
     assert main(["pretrain", "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "pretrain needs --family" in capsys.readouterr().err and not (tmp_path / "run").exists()
-
-
-def test_deprecated_api_spellings_warn_and_still_work():
-    from latent_envs import policy_family
-
-    with pytest.warns(DeprecationWarning, match=r"policy_family\(env_family=...\) is deprecated"):
-        assert policy_family(env_family="hopper", size="small") is policy_family("hopper", "small")
-    with pytest.warns(DeprecationWarning, match="env_family is deprecated.*use MLPPolicyFamily.family"):
-        assert policy_family("hopper").env_family == "hopper"
-    with pytest.warns(DeprecationWarning, match=r"pretrain\(env=<family>\) is deprecated"), pytest.raises(ValueError):
-        latent_envs.pretrain(env="hopper", size="huge")  # warns, then refuses the size before writing
+    assert main(["pretrain", "--env", "hopper", "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "not a registered Gymnasium env" in capsys.readouterr().err
 
 
 def test_version_and_python_dash_m():

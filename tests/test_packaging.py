@@ -14,6 +14,7 @@ def test_wheel_ships_the_catalogue_and_works_installed(tmp_path):
                     "-q", "-w", str(tmp_path / "dist")], check=True)
     (wheel,) = (tmp_path / "dist").glob("latent_envs-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
+    assert "latent_envs/py.typed" in names  # type checkers read the package's annotations (PEP 561)
     for family in ("mountaincar", "reacher", "hopper", "halfcheetah"):
         assert f"latent_envs/tasks/{family}.json" in names
     bundled = latent_envs.list_pretrained()

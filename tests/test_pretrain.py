@@ -676,3 +676,18 @@ def test_decode_torch_is_decode_and_differentiable(pretrained):
     np.testing.assert_allclose(params.detach().numpy(), decoder.decode(z.detach().numpy()), rtol=1e-6, atol=1e-6)
     params.sum().backward()
     assert z.grad is not None and z.grad.abs().sum() > 0
+
+
+def test_epochs_and_lr_as_arguments_equal_a_config(tmp_path):
+    import latent_envs
+    from latent_envs.autoencoder import TrainConfig
+
+    kwargs = {"n": 40, "latent_dim": 1, "progress": False}
+    by_args = latent_envs.pretrain("mountaincar", "small", out=tmp_path / "a", epochs=2, lr=1e-3, **kwargs)
+    by_config = latent_envs.pretrain("mountaincar", "small", out=tmp_path / "b",
+                                     config=TrainConfig(epochs=2, lr=1e-3), **kwargs)
+    assert by_args.card["training"] == by_config.card["training"] and by_args.card["training"]["epochs"] == 2
+    weights = [(tmp_path / run / "decoder.safetensors").read_bytes() for run in ("a", "b")]
+    assert weights[0] == weights[1]
+    with pytest.raises(ValueError, match="epochs must be"):
+        latent_envs.pretrain("mountaincar", "small", out=tmp_path / "c", epochs=0.5, **kwargs)

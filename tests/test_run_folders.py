@@ -57,14 +57,15 @@ def run_copy(finished, tmp_path):
 # -- no pickle ------------------------------------------------------------------------------------
 def test_a_pickle_checkpoint_in_the_run_folder_is_never_loaded(finished, tmp_path, capsys):
     target = tmp_path / "pwned.txt"
-    for name in ("checkpoint.pt", CHECKPOINT):  # the old file name, and a pickle under the new one
+    for name in ("checkpoint.pt", CHECKPOINT):  # a pickle beside the checkpoint, and one in its place
         folder = tmp_path / name
         folder.mkdir()
         shutil.copy(finished / "dataset.npz", folder)
         torch.save({"config": Payload(target)}, folder / name)
-        assert main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "1",
-                     "--epochs", "2", "--out", str(folder), "--quiet"]) == 2
-        assert str(folder / name) in capsys.readouterr().err
+        code = main(["pretrain", "--family", "mountaincar", "--size", "small", "--n", "60", "--latent-dim", "1",
+                     "--epochs", "2", "--out", str(folder), "--quiet"])
+        err = capsys.readouterr().err
+        assert (code, str(folder / name) in err) == ((0, False) if name == "checkpoint.pt" else (2, True)), err
         assert not target.exists()
 
 
