@@ -15,7 +15,7 @@ Methods, on each task, at the budget of the family's Latent PGPE (generations x 
 Every run records its learning curve, the return of its current solution on 10 fresh episodes
 against the env steps used (PGPE: after every generation; SB3: every ``budget / 50`` steps, its
 deterministic policy), and a final return on 100 episodes (seeds from 2^31). Each run is one Ray
-task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``docs/compare/runs``,
+task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``benchmarks/results/compare``,
 kept in the repository, so the report is remade from them), atomically, with the settings it
 ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way starts again,
 and so does a run whose settings have changed since, e.g. the defaults or the budget).
@@ -58,7 +58,7 @@ LOCOMOTION_TASKS = ("HopperForward-v0", "HopperBackward-v0", "HopperStandstill-v
 TASK_GROUPS = {"paper": PAPER_TASKS, "locomotion": LOCOMOTION_TASKS}
 METHODS = ("latent-pgpe", "latent-default", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
 CURVE_EPISODES, FINAL_EPISODES, CURVE_POINTS = 10, 100, 50
-KEPT = "docs/compare/runs"  # the records kept in the repository
+KEPT = "benchmarks/results/compare"  # the records kept in the repository
 Curve = list[tuple[int, float]]
 
 
