@@ -129,7 +129,20 @@ def load_family(name: str) -> FamilySpec:
     """The catalogue entry of family ``name`` (one of :data:`FAMILY_NAMES`)."""
     if name not in FAMILY_NAMES:
         raise ValueError(f"unknown environment family {name!r}; known: {', '.join(FAMILY_NAMES)}")
-    raw = json.loads(resources.files("latent_envs.tasks").joinpath(f"{name}.json").read_text())
+    return family_from_json(json.loads(resources.files("latent_envs.tasks").joinpath(f"{name}.json").read_text()))
+
+
+def family_from_json(raw: Mapping[str, Any]) -> FamilySpec:
+    """A :class:`FamilySpec` from the contents of a catalogue file ``tasks/<name>.json``; a
+    ValueError naming the file and the key if one is missing."""
+    name = raw.get("family", "?")
+    try:
+        return _family(name, raw)
+    except KeyError as error:
+        raise ValueError(f"tasks/{name}.json: missing key {error}") from None
+
+
+def _family(name: str, raw: Mapping[str, Any]) -> FamilySpec:
     bounds = raw["observation_bounds"]
     low, high = _freeze(bounds["low"]), _freeze(bounds["high"])
     if low.shape != high.shape or not np.all(high > low):
