@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs.gym_family import profile_env
+from latent_envs.probes import profile_env
 from latent_envs.vector_rollout import NUM_ENVS, rollout
 
 ENVS = ("Pendulum-v1", "InvertedPendulum-v5", "Swimmer-v5")

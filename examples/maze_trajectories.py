@@ -8,12 +8,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from latent_envs import load_decoder
 from latent_envs.envs.point_maze import plot_trajectories
 
 
 def main(decoder: str = "pointmaze-medium-2d", side: int = 8, out: str = "pointmaze_trajectories.png") -> Path:
     """Draw one episode of each of ``side x side`` decoded policies in the maze; return the PNG's path."""
-    return plot_trajectories(decoder, out, side=side)
+    return plot_trajectories(load_decoder(decoder), out, side=side)
 
 
 if __name__ == "__main__":

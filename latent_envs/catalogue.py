@@ -52,6 +52,11 @@ class TaskSpec:
         """The id of its latent twin, e.g. ``"latent_envs/LatentHopperJump-v0"``."""
         return f"{NAMESPACE}/Latent{self.id}"
 
+    @property
+    def pgpe(self) -> Mapping[str, Any]:
+        """The paper's Latent PGPE settings of its latent twin: its family's."""
+        return load_family(self.family).pgpe
+
     def __reduce__(self) -> tuple[Any, tuple[str]]:
         """Pickle (and copy) by reference: the catalogue entry of the same id."""
         return find_task, (_catalogue_id(self, find_task, self.id),)

@@ -132,7 +132,7 @@ def generate_dataset(
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
     between the policies' actions on the probe ``states`` (default: the catalogue family's,
     :func:`~latent_envs.probes.probe_states`; a GymFamily's come from
-    :func:`~latent_envs.gym_family.profile_env`), by exact kNN. ``device`` is where the
+    :func:`~latent_envs.probes.profile_env`), by exact kNN. ``device`` is where the
     policies' actions are computed; the kNN runs on the CPU.
     """
     check_recipe(n, keep, k)

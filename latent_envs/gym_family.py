@@ -3,7 +3,7 @@
 A :class:`GymFamily` is what the pipeline needs to know of an env it was not written for: the
 box that standardises policy inputs, the action box the policies' ``tanh`` outputs are mapped
 onto, the time limit, and the defaults of the paper's settings. The env's own reward is its one
-task. :func:`profile_env` measures it, from the states random behaviour visits::
+task. :func:`latent_envs.probes.profile_env` measures it, from the states random behaviour visits::
 
     family, probes = profile_env("Pendulum-v1", seed=0)
     policies = policy_family(family, "medium")        # an MLPPolicyFamily like any other
@@ -16,13 +16,12 @@ already ``[-1, 1]``, actions are rescaled onto it (``RescaleAction``), so a poli
 
 Standardisation: observation dimensions whose box is finite use it, as the catalogue's state
 boxes do; unbounded ones use the mean and standard deviation of the states visited under
-uniformly random actions (:data:`PROFILE_EPISODES` episodes), written as the box
-``mean -+ sqrt(3) std`` whose uniform distribution has them. Probe states, on which behaviours are
-compared, are :data:`PROBES` states drawn (seeded) from those the dataset's first
-:data:`PROBE_POLICIES` random MLP policies visit.
+uniformly random actions, written as the box ``mean -+ sqrt(3) std`` whose uniform distribution
+has them. Probe states, on which behaviours are compared, are drawn (seeded) from the states the
+dataset's first random MLP policies visit (:mod:`latent_envs.probes`).
 
 Env ids and imports: a Gymnasium id may name the module that registers it (``"mymod:my/Env-v0"``)
-only where the user types it (:func:`profile_env`, the command line). A family stores the plain
+only where the user types it (``profile_env``, the command line). A family stores the plain
 id, and the module as information only: a family read from a file (a decoder card, a dataset,
 a run folder's ``env.json``) never makes anything be imported, and one whose env is not
 registered says which module to import (``--gym-packages`` on the command line).
@@ -46,19 +45,20 @@ from gymnasium import spaces
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
 from ._checks import check_integer, check_number
+from .optim.settings import SearchSettings
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
 #: Latent PGPE settings of a family outside the catalogue: the paper's Reacher settings
 PGPE_SETTINGS: Mapping[str, Any] = MappingProxyType(
     {"popsize": 10, "std_init": 0.3, "center_lr": 0.1, "std_lr": 0.1, "center_lr_final": 0.2, "generations": 200})
+#: the default search of a family outside the catalogue's env (``latent-envs optimize``): a warm start, then CMA-ES
+SEARCH_SETTINGS: Mapping[str, Any] = MappingProxyType(
+    {"algo": "cma", "popsize": 8, "std_init": 0.15, "generations": 50, "warm_start": 200, "warm_top": 10,
+     "warm_episodes": 10})
 #: the autoencoder's Adam rate outside the catalogue: the paper's (on Pendulum-v1 and InvertedPendulum-v5
 #: it recovers far more than 1e-3 does, docs/any-env.md; pass a config's lr for envs like Hopper's)
 AUTOENCODER_LR = 1e-4
-PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
-PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
-PROBES = 3000  #: probe states, at most (all visited states if fewer)
-_MIN_STD = 1e-3
 #: bounds of what a family read from a file may ask for (a time limit, observation and action
 #: dimensions, hidden layers and their widths)
 MAX_EPISODE_STEPS, MAX_DIMS, MAX_LAYERS, MAX_WIDTH = 10**6, 10**4, 8, 4096
@@ -157,7 +157,8 @@ class GymFamily:
     action_high: np.ndarray
     max_episode_steps: int
     policy_sizes: Mapping[str, tuple[int, ...]] = field(default_factory=lambda: POLICY_SIZES)
-    pgpe: Mapping[str, Any] = field(default_factory=lambda: PGPE_SETTINGS)
+    pgpe: Mapping[str, Any] = field(default_factory=lambda: PGPE_SETTINGS)  #: its ``"paper"`` search settings
+    search: Mapping[str, Any] = field(default_factory=lambda: SEARCH_SETTINGS)  #: its ``"default"`` search settings
     autoencoder_lr: float = AUTOENCODER_LR
     module: str | None = None  #: the module that registers the env: information, never imported from a file
 
@@ -178,9 +179,9 @@ class GymFamily:
         object.__setattr__(self, "policy_sizes", MappingProxyType(
             {k: _hidden_sizes(self.env_id, k, v) for k, v in dict(self.policy_sizes).items()}))
         object.__setattr__(self, "pgpe", MappingProxyType(dict(self.pgpe)))
-        from .optim.settings import SearchSettings
-
-        SearchSettings(algo="pgpe", **self.pgpe)  # a ValueError for unknown or out-of-bounds settings
+        object.__setattr__(self, "search", MappingProxyType(dict(self.search)))
+        SearchSettings.from_mapping({"algo": "pgpe", **self.pgpe}, f"{self.env_id}: pgpe")  # a ValueError if
+        SearchSettings.from_mapping(self.search, f"{self.env_id}: search")  # unknown or out of bounds
         check_number(f"{self.env_id}: autoencoder_lr", self.autoencoder_lr, high=MAX_LR)
         low, high = self.observation_low, self.observation_high
         if low.ndim != 1 or low.shape != high.shape or not np.all(high > low) or not np.isfinite(low + high).all():
@@ -207,6 +208,12 @@ class GymFamily:
     def task_ids(self) -> tuple[str, ...]:
         """Its one task: the env's own reward, named by the env id."""
         return (self.env_id,)
+
+    @property
+    def id(self) -> str:
+        """The id of its one task (the family is its own task, as a catalogue ``TaskSpec`` is one of
+        its family's): the env id."""
+        return self.env_id
 
     def gym_id(self) -> str:
         """The env id, checked to be registered (see :func:`registered_id`) with a time limit."""
@@ -241,6 +248,7 @@ class GymFamily:
             "max_episode_steps": self.max_episode_steps,
             "policy_sizes": {k: list(v) for k, v in self.policy_sizes.items()},
             "pgpe": dict(self.pgpe),
+            "search": dict(self.search),
             "autoencoder_lr": self.autoencoder_lr,
             **({"module": self.module} if self.module else {}),
         }
@@ -269,69 +277,8 @@ class GymFamily:
         return hash(self._key())
 
 
-def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool | None = None,
-                ) -> tuple[GymFamily, np.ndarray]:
-    """``(family, probe states (M, S) float32)`` of Gymnasium id ``env_id``, measured with ``seed``
-    (see the module docstring); the probes come from policies ``0..PROBE_POLICIES-1`` of ``seed``
-    of ``size``, i.e. a dataset's first policies."""
-    from .policies import policy_family
-    from .vector_rollout import rollout
-
-    check_integer("seed", seed, 0)
-    module, _ = split_env_id(env_id)
-    plain = import_env_module(env_id)
-    from .catalogue import NAMESPACE
-
-    if plain.startswith(f"{NAMESPACE}/"):
-        raise ValueError(f"{plain} is a latent-envs task: pretrain its family (--family) rather than the env")
-    try:
-        env = gym.make(registered_id(plain, module))
-    except gym.error.Error as error:
-        raise ValueError(f"{env_id!r} is neither a latent-envs family nor a Gymnasium id that gym.make knows "
-                         f"({error})") from None
-    try:
-        limit = env.spec.max_episode_steps if env.spec is not None else None
-        if not limit:
-            raise ValueError(f"{env_id}: the env has no time limit; register it with max_episode_steps")
-        action = env.action_space
-        env = adapt(env)
-        box = env.observation_space
-        visited = _random_action_states(env, seed)
-    finally:
-        env.close()
-    bounded = np.isfinite(box.low) & np.isfinite(box.high)
-    mean, std = visited.mean(axis=0), np.maximum(visited.std(axis=0), _MIN_STD)
-    low = np.where(bounded, box.low, mean - np.sqrt(3.0) * std)
-    high = np.where(bounded, box.high, mean + np.sqrt(3.0) * std)
-    family = GymFamily(plain, low, high, action.low, action.high, int(limit), module=module)
-    policies = policy_family(family, size)
-    visits: list[np.ndarray] = []
-    rollout(family, policies, policies.init(seed, range(PROBE_POLICIES)), np.arange(PROBE_POLICIES) + seed,
-            on_observe=visits.append, progress=progress)
-    states = np.concatenate(visits)
-    if len(states) > PROBES:
-        states = states[np.sort(np.random.default_rng(seed).choice(len(states), PROBES, replace=False))]
-    states = states.astype(np.float32)
-    states.setflags(write=False)
-    return family, states
-
-
 def _hidden_sizes(env_id: str, size: str, hidden: Any) -> tuple[int, ...]:
     """``hidden``, a policy size's hidden layer widths, checked to be within the bounds."""
     if not isinstance(size, str) or not isinstance(hidden, (list, tuple)) or not 1 <= len(hidden) <= MAX_LAYERS:
         raise ValueError(f"{env_id}: policy size {size!r} must list 1 to {MAX_LAYERS} hidden widths, got {hidden!r}")
     return tuple(check_integer(f"{env_id}: a hidden width of {size!r}", w, 1, MAX_WIDTH + 1) for w in hidden)
-
-
-def _random_action_states(env: gym.Env, seed: int) -> np.ndarray:
-    """The observations of :data:`PROFILE_EPISODES` episodes of uniformly random actions."""
-    env.action_space.seed(seed)
-    states = []
-    for episode in range(PROFILE_EPISODES):
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            states.append(obs)
-            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            done = terminated or truncated
-    return np.asarray(states, dtype=np.float64)

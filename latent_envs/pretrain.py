@@ -29,8 +29,9 @@ from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpo
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
-from .gym_family import POLICY_SIZES, GymFamily, import_env_module, profile_env, split_env_id
+from .gym_family import POLICY_SIZES, GymFamily, import_env_module, split_env_id
 from .policies import policy_family
+from .probes import profile_env
 
 CHECKPOINT = "checkpoint.safetensors"
 #: an env outside the catalogue: its GymFamily (JSON) and probe states (.npy), measured once per run
@@ -58,7 +59,7 @@ def pretrain(
     """Run (or resume) the pipeline for a catalogue ``family``, or for any Gymnasium ``env``
     id, and policy ``size``; return the final decoder, also saved in ``out``.
 
-    An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.gym_family.profile_env`:
+    An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.probes.profile_env`:
     its standardisation box, its probe states), into ``out/env.json`` and ``out/probes.npy``;
     its one task is the env's own reward. ``config`` holds the training settings other than
     ``latent_dim`` and ``seed``, which always come from the arguments of the same name, as do

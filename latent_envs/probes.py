@@ -1,20 +1,33 @@
 """Probe states: a fixed set of states per family on which policies' behaviour is compared.
 
-Each family's catalogue entry says how they cover its observation box: Mountain Car a grid
-(55 x 55 = 3,025 states), the MuJoCo families 3,000 uniform draws of a fixed seed. The behavioural
-distance between two policies is computed from their actions on these states.
+Each catalogue family's entry says how they cover its observation box (:func:`probe_states`):
+Mountain Car a grid (55 x 55 = 3,025 states), the MuJoCo families 3,000 uniform draws of a fixed
+seed. An env outside the catalogue is measured instead (:func:`profile_env`): its probes are
+:data:`PROBES` states drawn from those its first :data:`PROBE_POLICIES` random policies visit,
+and its standardisation box where the observation box is unbounded comes from
+:data:`PROFILE_EPISODES` episodes of random actions. The behavioural distance between two
+policies is computed from their actions on these states.
 """
 
 from __future__ import annotations
 
 import functools
 
+import gymnasium as gym
 import numpy as np
 import torch
 
-from .catalogue import load_family
+from ._checks import check_integer
+from .catalogue import NAMESPACE, load_family
 from .device import Device, resolve_device
-from .policies import MLPPolicyFamily
+from .gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
+from .policies import MLPPolicyFamily, policy_family
+from .vector_rollout import rollout
+
+PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
+PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
+PROBES = 3000  #: probe states, at most (all visited states if fewer)
+_MIN_STD = 1e-3
 
 
 @functools.cache
@@ -51,3 +64,58 @@ def action_signatures(
             out[start : start + len(chunk)] = family.actions(chunk, probe).reshape(len(chunk), -1).cpu().numpy()
     return out
 
+
+def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool | None = None,
+                ) -> tuple[GymFamily, np.ndarray]:
+    """``(family, probe states (M, S) float32)`` of Gymnasium id ``env_id``, measured with ``seed``
+    (see the module docstring); the probes come from policies ``0..PROBE_POLICIES-1`` of ``seed``
+    of ``size``, i.e. a dataset's first policies."""
+    check_integer("seed", seed, 0)
+    module, _ = split_env_id(env_id)
+    plain = import_env_module(env_id)
+    if plain.startswith(f"{NAMESPACE}/"):
+        raise ValueError(f"{plain} is a latent-envs task: pretrain its family (--family) rather than the env")
+    try:
+        env = gym.make(registered_id(plain, module))
+    except gym.error.Error as error:
+        raise ValueError(f"{env_id!r} is neither a latent-envs family nor a Gymnasium id that gym.make knows "
+                         f"({error})") from None
+    try:
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        if not limit:
+            raise ValueError(f"{env_id}: the env has no time limit; register it with max_episode_steps")
+        action = env.action_space
+        env = adapt(env)
+        box = env.observation_space
+        visited = _random_action_states(env, seed)
+    finally:
+        env.close()
+    bounded = np.isfinite(box.low) & np.isfinite(box.high)
+    mean, std = visited.mean(axis=0), np.maximum(visited.std(axis=0), _MIN_STD)
+    low = np.where(bounded, box.low, mean - np.sqrt(3.0) * std)
+    high = np.where(bounded, box.high, mean + np.sqrt(3.0) * std)
+    family = GymFamily(plain, low, high, action.low, action.high, int(limit), module=module)
+    policies = policy_family(family, size)
+    visits: list[np.ndarray] = []
+    rollout(family, policies, policies.init(seed, range(PROBE_POLICIES)), np.arange(PROBE_POLICIES) + seed,
+            on_observe=visits.append, progress=progress)
+    states = np.concatenate(visits)
+    if len(states) > PROBES:
+        states = states[np.sort(np.random.default_rng(seed).choice(len(states), PROBES, replace=False))]
+    states = states.astype(np.float32)
+    states.setflags(write=False)
+    return family, states
+
+
+def _random_action_states(env: gym.Env, seed: int) -> np.ndarray:
+    """The observations of :data:`PROFILE_EPISODES` episodes of uniformly random actions."""
+    env.action_space.seed(seed)
+    states = []
+    for episode in range(PROFILE_EPISODES):
+        obs, _ = env.reset(seed=seed + episode)
+        done = False
+        while not done:
+            states.append(obs)
+            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            done = terminated or truncated
+    return np.asarray(states, dtype=np.float64)

@@ -91,8 +91,8 @@ def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(latent_envs, "pretrain", pretrain)
     monkeypatch.setattr(latent_envs.latent_space, "GRID_POINTS", {1: 8, 2: 6, 3: 4})
     monkeypatch.setattr(latent_envs.latent_space, "RANDOM_CODES", 64)
-    monkeypatch.setattr(latent_envs.gym_family, "PROFILE_EPISODES", 2)
-    monkeypatch.setattr(latent_envs.gym_family, "PROBE_POLICIES", 8)
+    monkeypatch.setattr(latent_envs.probes, "PROFILE_EPISODES", 2)
+    monkeypatch.setattr(latent_envs.probes, "PROBE_POLICIES", 8)
 
 
 class _Parsed(Exception):

@@ -175,8 +175,8 @@ def plot_trajectories(decoder: Any, path: str | Path, side: int = 8, seed: int =
     decoder's latent box (its first two coordinates; the others at the box's centre), each
     trajectory coloured by its code (red: z1, blue: z2); write it to ``path`` (PNG).
 
-    ``decoder``: a :class:`~latent_envs.Decoder` of this family (or its bundled name or path).
-    Episode ``i`` starts at ``reset(seed=seed + i)``.
+    ``decoder``: a :class:`~latent_envs.Decoder` of this family (``load_decoder`` gives one from a
+    bundled name or a path). Episode ``i`` starts at ``reset(seed=seed + i)``.
     """
     import matplotlib
 
@@ -184,9 +184,6 @@ def plot_trajectories(decoder: Any, path: str | Path, side: int = 8, seed: int =
     import matplotlib.pyplot as plt
     import torch
 
-    from ..decoder import load_decoder
-
-    decoder = load_decoder(decoder)
     if decoder.family.family != FAMILY:
         raise ValueError(f"decoder {decoder!r} is not of the {FAMILY} family")
     low, high = decoder.latent_box()

@@ -6,10 +6,10 @@ from typing import Any
 
 from ..catalogue import FAMILY_NAMES, load_family
 from .pgpe import PGPE
-from .settings import ALGOS, GENERIC_SEARCH, SETTINGS, SearchSettings, search_settings
+from .settings import ALGOS, SETTINGS, SearchSettings, search_settings
 
 #: The paper's Latent PGPE settings per family (appendix "(Latent) PGPE"), from each family's
 #: catalogue entry ``pgpe``; Hopper and HalfCheetah, which the paper does not optimize, take Reacher's.
 PAPER_SETTINGS: Mapping[str, Mapping[str, Any]] = MappingProxyType({f: load_family(f).pgpe for f in FAMILY_NAMES})
 
-__all__ = ["ALGOS", "GENERIC_SEARCH", "PAPER_SETTINGS", "PGPE", "SETTINGS", "SearchSettings", "search_settings"]
+__all__ = ["ALGOS", "PAPER_SETTINGS", "PGPE", "SETTINGS", "SearchSettings", "search_settings"]

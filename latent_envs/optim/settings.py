@@ -23,13 +23,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 from .._checks import check_integer, check_number
-
-if TYPE_CHECKING:
-    from ..catalogue import TaskSpec
-    from ..gym_family import GymFamily
 
 ALGOS = ("pgpe", "cma", "ppo", "sac")
 #: algorithms that start from a point, and so can be warm-started
@@ -116,22 +112,23 @@ class SearchSettings:
         return (self.restarts + 1) * self.warm_episodes if self.restarts else 0
 
 
-#: the default search of an env outside the catalogue (a :class:`~latent_envs.gym_family.GymFamily`)
-GENERIC_SEARCH = SearchSettings(algo="cma", popsize=8, std_init=0.15, generations=50, warm_start=200, warm_top=10,
-                                warm_episodes=10)
+class SearchSource(Protocol):
+    """What holds a task's search settings: a catalogue ``TaskSpec``, or a ``GymFamily`` (its own task)."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def pgpe(self) -> Mapping[str, Any]: ...
+    @property
+    def search(self) -> Mapping[str, Any]: ...
 
 
-def search_settings(task: TaskSpec | GymFamily, name: SettingsName = "default") -> SearchSettings:
+def search_settings(task: SearchSource, name: SettingsName = "default") -> SearchSettings:
     """The ``"default"`` or ``"paper"`` settings of a catalogue task's latent twin, or of a
-    :class:`~latent_envs.gym_family.GymFamily`'s env (its ``pgpe`` entry is its paper-like setting)."""
-    from ..catalogue import load_family
-    from ..gym_family import GymFamily
-
+    :class:`~latent_envs.gym_family.GymFamily`'s env: its ``pgpe`` entry (``"paper"``) or its
+    ``search`` entry (``"default"``)."""
     if name not in SETTINGS:
         raise ValueError(f"unknown settings {name!r}; known: {', '.join(SETTINGS)}")
-    if isinstance(task, GymFamily):
-        return SearchSettings(algo="pgpe", **task.pgpe) if name == "paper" else GENERIC_SEARCH
-    family = load_family(task.family)
     if name == "paper":
-        return SearchSettings.from_mapping({"algo": "pgpe", **family.pgpe}, f"tasks/{family.name}.json pgpe")
-    return SearchSettings.from_mapping(task.search, f"tasks/{family.name}.json search of {task.id}")
+        return SearchSettings.from_mapping({"algo": "pgpe", **task.pgpe}, f"the paper's search of {task.id}")
+    return SearchSettings.from_mapping(task.search, f"the default search of {task.id}")
