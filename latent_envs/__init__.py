@@ -18,7 +18,7 @@ and its latent twin, whose action is a latent code of a bundled decoder::
 from __future__ import annotations
 
 from ._version import __version__
-from .catalogue import FAMILY_NAMES, find_task, load_family
+from .catalogue import FAMILY_NAMES, all_tasks, find_task, load_family, register_task
 from .dataset import PolicyDataset, generate_dataset
 from .decoder import Decoder, list_pretrained, load_decoder
 from .engine import Evaluation, evaluate
@@ -30,10 +30,12 @@ from .pretrain import pretrain
 
 
 def list_tasks(family: str | None = None, latent: bool = False) -> list[str]:
-    """Registered task ids (``"latent_envs/<Task>-v0"``), of one family or of all; with
-    ``latent``, their latent twins (``"latent_envs/Latent<Task>-v0"``)."""
-    families = FAMILY_NAMES if family is None else (family,)
-    return [t.latent_env_id if latent else t.env_id for f in families for t in load_family(f).tasks.values()]
+    """Registered task ids (``"latent_envs/<Task>-v0"``, then the user's own of
+    :func:`register_task`), of one family or of all; with ``latent``, their latent twins
+    (``"latent_envs/Latent<Task>-v0"``)."""
+    if family is not None:
+        load_family(family)  # a ValueError for an unknown family
+    return [t.latent_env_id if latent else t.env_id for t in all_tasks().values() if family in (None, t.family)]
 
 
 register_tasks()
@@ -42,5 +44,5 @@ __all__ = [
     "FAMILY_NAMES", "Decoder", "Evaluation", "LatentActionEnv", "LatentVectorEnv", "MLPPolicyFamily",
     "PolicyDataset", "evaluate", "evaluate_latent", "find_task", "generate_dataset",
     "list_pretrained", "list_tasks", "load_decoder", "load_family", "policy_family", "pretrain",
-    "register_tasks", "__version__",
+    "register_task", "register_tasks", "__version__",
 ]

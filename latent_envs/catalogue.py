@@ -8,19 +8,27 @@ terminations, the default learning rate of its autoencoder and, per task, a rewa
 *specification* (and, where it differs from the family's, its default search).
 The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
+
+Tasks of the user's own (:func:`register_task`) join the catalogue at run time, on any of its
+families, under an id of the user's namespace (``"my/HopperBackUpright-v0"``, latent twin
+``"my/LatentHopperBackUpright-v0"``); they run wherever a catalogue task runs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from types import MappingProxyType
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+
+from .rewards import make_reward
 
 NAMESPACE = "latent_envs"
 #: every family of the catalogue: one ``tasks/<name>.json`` each, in alphabetical order
@@ -33,32 +41,43 @@ FAMILY_NAMES: tuple[str, ...] = tuple(sorted(
 class TaskSpec:
     """One behavioural task: a reward over the family's features and the feature that ends it."""
 
-    id: str  #: registered Gymnasium id without namespace, e.g. ``"HopperJump-v0"``
+    #: the catalogue's id without namespace, e.g. ``"HopperJump-v0"``; a user's task's whole id
+    id: str
     family: str
     description: str
-    reward: Mapping[str, Any]
+    #: a catalogue reward entry (:mod:`latent_envs.rewards`), or a user's ``reward(features, terminated)``
+    reward: Mapping[str, Any] | Callable[..., Any]
     terminates_when: str | None  #: name of a boolean feature, or ``None`` (time limit only)
     reward_threshold: float | None = None  #: the return at which the task counts as solved, where one is set
     #: the package's default search of its latent twin: the family's ``search`` entry, the task's over it
     search: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    decoder: str | None = None  #: its latent twin's decoder (default: the family's bundled one)
 
     @property
     def env_id(self) -> str:
         """The full Gymnasium id, e.g. ``"latent_envs/HopperJump-v0"``."""
-        return f"{NAMESPACE}/{self.id}"
+        return self.id if "/" in self.id else f"{NAMESPACE}/{self.id}"
 
     @property
     def latent_env_id(self) -> str:
         """The id of its latent twin, e.g. ``"latent_envs/LatentHopperJump-v0"``."""
-        return f"{NAMESPACE}/Latent{self.id}"
+        namespace, _, name = self.env_id.rpartition("/")
+        return f"{namespace}/Latent{name}"
 
     @property
     def pgpe(self) -> Mapping[str, Any]:
         """The paper's Latent PGPE settings of its latent twin: its family's."""
         return load_family(self.family).pgpe
 
-    def __reduce__(self) -> tuple[Any, tuple[str]]:
-        """Pickle (and copy) by reference: the catalogue entry of the same id."""
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        """Pickle (and copy) by reference: the catalogue entry of the same id; a user's task by
+        value, registered again where it is unpickled (a Ray worker, a subprocess)."""
+        if self.id in _USER_TASKS:
+            fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+            fields["search"] = dict(fields["search"])
+            if isinstance(fields["reward"], Mapping):
+                fields["reward"] = dict(fields["reward"])
+            return _restore_task, (fields,)
         return find_task, (_catalogue_id(self, find_task, self.id),)
 
 
@@ -187,8 +206,82 @@ def _family(name: str, raw: Mapping[str, Any]) -> FamilySpec:
 
 
 def all_tasks() -> dict[str, TaskSpec]:
-    """Every task of the catalogue, by its id without namespace."""
-    return {tid: task for fam in FAMILY_NAMES for tid, task in load_family(fam).tasks.items()}
+    """Every task of the catalogue, by its id without namespace, and every user's task, by its id."""
+    return {**{tid: task for fam in FAMILY_NAMES for tid, task in load_family(fam).tasks.items()}, **_USER_TASKS}
+
+
+#: tasks of the user's own code (:func:`register_task`), by id
+_USER_TASKS: dict[str, TaskSpec] = {}
+
+
+def register_task(
+    task_id: str,
+    family: str,
+    reward: Mapping[str, Any] | Callable[..., Any],
+    terminates_when: str | None = None,
+    reward_threshold: float | None = None,
+    description: str = "",
+    search: Mapping[str, Any] | None = None,
+    decoder: str | None = None,
+) -> TaskSpec:
+    """Add a task of your own to a catalogue ``family`` and register it with Gymnasium as
+    ``task_id`` (``"NS/Name-vN"``, a namespace of your own) and its latent twin
+    ``"NS/LatentName-vN"`` (on ``decoder``, default the family's bundled one).
+
+    ``reward`` is a catalogue reward entry (``{"kind": "indicator", "feature": "x_velocity",
+    "below": -0.2}``, see :mod:`latent_envs.rewards`) or a function ``reward(features,
+    terminated)`` of the family's named features, written with array arithmetic so that it scores
+    one step and a batch of thousands alike; ``terminates_when`` names a boolean feature that ends
+    the episode (``None``: the time limit only); ``search`` overrides entries of the family's
+    default search of the latent twin. Registering the same definition again does nothing; a
+    task id never changes meaning.
+    """
+    from gymnasium.envs.registration import parse_env_id
+
+    try:
+        namespace, name, version = parse_env_id(task_id)
+    except Exception:  # gymnasium.error.Error: not an id at all
+        raise ValueError(f"{task_id!r} is not a Gymnasium id such as 'my/HopperBackUpright-v0'") from None
+    if namespace in (None, NAMESPACE) or version is None or name.startswith("Latent"):
+        raise ValueError(f"a task of your own needs an id NS/Name-vN in a namespace of your own (not {NAMESPACE}), "
+                         f"its name not starting with 'Latent' (the twin's prefix), got {task_id!r}")
+    entry = load_family(family)
+    if not callable(reward):
+        make_reward(reward)  # a ValueError for an unknown kind or bounds
+        reward = MappingProxyType(dict(reward))
+    if terminates_when is not None and not isinstance(terminates_when, str):
+        raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}")
+    spec = TaskSpec(id=task_id, family=family, description=description, reward=reward,
+                    terminates_when=terminates_when, reward_threshold=reward_threshold,
+                    search=MappingProxyType({**entry.search, **(search or {})}), decoder=decoder)
+    old = _USER_TASKS.get(task_id)
+    if old is not None:
+        if old != spec:
+            raise ValueError(f"task {task_id} is already registered with another definition")
+        return old
+    taken = (spec.env_id, spec.latent_env_id)
+    if any(i in gym.registry for i in taken):
+        raise ValueError(f"{' or '.join(i for i in taken if i in gym.registry)} is already a registered Gymnasium id")
+    _USER_TASKS[task_id] = spec
+    register_with_gymnasium(spec)
+    return spec
+
+
+def _restore_task(fields: dict[str, Any]) -> TaskSpec:
+    return register_task(fields.pop("id"), fields.pop("family"), **fields)
+
+
+def register_with_gymnasium(task: TaskSpec) -> None:
+    """Register ``task`` as its Gymnasium id (its family's env class) and its latent twin."""
+    family = load_family(task.family)
+    if task.env_id not in gym.registry:
+        gym.register(id=task.env_id, entry_point=f"{family.module}:ENV", kwargs={"task": task.id},
+                     max_episode_steps=family.max_episode_steps, reward_threshold=task.reward_threshold)
+    if task.latent_env_id not in gym.registry:
+        gym.register(id=task.latent_env_id, entry_point="latent_envs.latent_env:LatentActionEnv",
+                     vector_entry_point="latent_envs.latent_env:LatentVectorEnv",
+                     kwargs={"env": task.env_id, "decoder": task.decoder or family.latent_decoder},
+                     reward_threshold=task.reward_threshold)  # the reward is a mean return of the task
 
 
 def parse_task_id(env_id: str) -> tuple[str, bool]:
@@ -205,10 +298,21 @@ def parse_task_id(env_id: str) -> tuple[str, bool]:
         namespace, name, version = parse_env_id(env_id.rpartition(":")[2])
     except Exception:  # gymnasium.error.Error: not an id at all
         raise ValueError(f"{env_id!r} is not a task id such as 'latent_envs/HopperJump-v0'") from None
-    if namespace not in (None, NAMESPACE) or version is None:
-        raise ValueError(f"{env_id!r} is not a {NAMESPACE} task id such as '{NAMESPACE}/HopperJump-v0'")
-    latent = name.startswith("Latent") and f"{name}-v{version}" not in all_tasks()
-    return f"{name.removeprefix('Latent') if latent else name}-v{version}", latent
+    if version is None or (namespace not in (None, NAMESPACE) and not any(
+            t.startswith(f"{namespace}/") for t in _USER_TASKS)):
+        raise ValueError(f"{env_id!r} is not a task id such as '{NAMESPACE}/HopperJump-v0'")
+    prefix = "" if namespace in (None, NAMESPACE) else f"{namespace}/"
+    latent = name.startswith("Latent") and f"{prefix}{name}-v{version}" not in all_tasks()
+    return f"{prefix}{name.removeprefix('Latent') if latent else name}-v{version}", latent
+
+
+def is_task(task_id: str) -> bool:
+    """Whether ``task_id`` names a task of the catalogue or of the user's (not its latent twin)."""
+    try:
+        find_task(task_id)
+    except ValueError:
+        return False
+    return True
 
 
 def find_task(task_id: str) -> TaskSpec:

@@ -48,7 +48,7 @@ from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signat
 from .decoder import load_decoder
 from .engine import Evaluation, _ByTask, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
 from .optim.settings import ALGOS, SETTINGS, SearchSettings
-from .optimize import OUTPUTS, _latent_id, _settings, optimize
+from .optimize import EVAL_SEED, OUTPUTS, _latent_id, _settings, optimize
 from .policies import MLPPolicyFamily, policy_family
 from .probes import probe_states
 
@@ -324,7 +324,8 @@ class GridRun:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         if self.settings not in SETTINGS:
             raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS)}")
-        object.__setattr__(self, "seed", check_integer("seed", self.seed, 0))
+        # a search's episode seeds stay below EVAL_SEED (optimize checks the exact bound of its settings)
+        object.__setattr__(self, "seed", check_integer("seed", self.seed, 0, EVAL_SEED))
 
     @property
     def name(self) -> str:

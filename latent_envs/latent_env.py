@@ -150,10 +150,13 @@ class _LatentProblem:
                 f"{family.action_dim} actions; env {env_name} has observation shape {obs_shape} and action "
                 f"shape {act_shape}")
         self.task, self.episodes, self.normalize_action = task, int(episodes), bool(normalize_action)
-        # The tasks one trajectory scores: those ending on the same condition as this one.
+        # The tasks one trajectory scores: the family's ending on the same condition as this one, and
+        # this one (a task of the user's own is none of the family's).
         self.tasks = [] if task is None else [
             Task.from_id(t.id) for t in load_family(task.spec.family).tasks.values()
             if t.terminates_when == task.spec.terminates_when]
+        if task is not None and task.spec.id not in [t.spec.id for t in self.tasks]:
+            self.tasks.append(task)
         #: the id the reward is reported under: the task's, else the env's
         self.own_id = task.spec.id if task is not None else env_name
         #: the ids one batched rollout of :meth:`evaluate` scores (None: the env is no catalogue task,

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ._checks import check_integer
+from ._checks import MAX_SEED, check_integer
 from .catalogue import NAMESPACE, load_family
 from .device import Device, resolve_device
 from .gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
@@ -70,7 +70,7 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     """``(family, probe states (M, S) float32)`` of Gymnasium id ``env_id``, measured with ``seed``
     (see the module docstring); the probes come from policies ``0..PROBE_POLICIES-1`` of ``seed``
     of ``size``, i.e. a dataset's first policies."""
-    check_integer("seed", seed, 0)
+    check_integer("seed", seed, 0, MAX_SEED)
     module, _ = split_env_id(env_id)
     plain = import_env_module(env_id)
     if plain.startswith(f"{NAMESPACE}/"):

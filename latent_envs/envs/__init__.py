@@ -13,7 +13,7 @@ from typing import Protocol, cast
 
 import gymnasium as gym
 
-from ..catalogue import FAMILY_NAMES, load_family
+from ..catalogue import FAMILY_NAMES, load_family, register_with_gymnasium
 from .base import Simulator, Task
 
 
@@ -51,25 +51,8 @@ def register_tasks() -> None:
         gym.register(id=LATENT_ID, entry_point="latent_envs.latent_env:LatentActionEnv",
                      vector_entry_point="latent_envs.latent_env:LatentVectorEnv")
     for family in FAMILY_NAMES:
-        env_cls = family_module(family).ENV
-        spec = load_family(family)
-        for task in spec.tasks.values():
-            if task.env_id not in gym.registry:
-                gym.register(
-                    id=task.env_id,
-                    entry_point=f"{env_cls.__module__}:{env_cls.__name__}",
-                    kwargs={"task": task.id},
-                    max_episode_steps=spec.max_episode_steps,
-                    reward_threshold=task.reward_threshold,
-                )
-            if task.latent_env_id not in gym.registry:
-                gym.register(
-                    id=task.latent_env_id,
-                    entry_point="latent_envs.latent_env:LatentActionEnv",
-                    vector_entry_point="latent_envs.latent_env:LatentVectorEnv",
-                    kwargs={"env": task.env_id, "decoder": spec.latent_decoder},
-                    reward_threshold=task.reward_threshold,  # the reward is a mean return of the task
-                )
+        for task in load_family(family).tasks.values():
+            register_with_gymnasium(task)
 
 
 __all__ = ["LATENT_ID", "FamilyModule", "Simulator", "Task", "family_module", "make_simulator", "register_tasks"]

@@ -32,11 +32,16 @@ class Task:
         if family is not None and spec.family != family:
             family_tasks = ", ".join(load_family(family).tasks)
             raise ValueError(f"task {task_id!r} belongs to {spec.family}, not {family} ({family_tasks})")
-        return cls(spec, make_reward(spec.reward))
+        return cls.of(spec)
 
-    def __reduce__(self) -> tuple[Any, tuple[str]]:
-        """Pickle (and copy) by reference to the catalogue id: ``Task.from_id(spec.id)``."""
-        return Task.from_id, (self.spec.id,)
+    @classmethod
+    def of(cls, spec: TaskSpec) -> Task:
+        """``spec`` compiled (a user's reward function as it is)."""
+        return cls(spec, spec.reward if callable(spec.reward) else make_reward(spec.reward))
+
+    def __reduce__(self) -> tuple[Any, tuple[TaskSpec]]:
+        """Pickle (and copy) as its spec (a catalogue task by reference, a user's by value)."""
+        return Task.of, (self.spec,)
 
     def terminated(self, features: Features) -> np.ndarray:
         """``(n,)`` bool: the episodes this step ends (a scalar for the features of one step)."""
