@@ -162,22 +162,11 @@ def parse_json(text: str, what: str) -> object:
 
 def read_rows(policies: np.ndarray, rows: np.ndarray | slice) -> np.ndarray:
     """``policies[rows]`` as float32, for any ``(N, P)`` array. From a read-only or shared
-    ``np.memmap`` the rows are copied and the pages they lay on handed back to the page cache,
-    so that a file of policies larger than memory streams through: the process holds only what
-    it copied, and each read costs only its own rows' pages."""
+    ``np.memmap`` this is a view, and the pages of the earlier reads are handed back to the page
+    cache first, so that a file of policies larger than memory streams through: the process holds
+    the rows it is reading (which the caller copies), not the file."""
+    out = np.asarray(policies[rows], dtype=np.float32)
     mapping = getattr(policies, "_mmap", None)  # np.memmap's mapping (shared by its views)
-    if mapping is None or getattr(policies, "mode", None) not in ("r", "r+") or not hasattr(mmap, "MADV_DONTNEED"):
-        return np.asarray(policies[rows], dtype=np.float32)
-    out = np.array(policies[rows], dtype=np.float32)  # a copy: the pages it came from are dropped next
-    index = np.arange(policies.shape[0])[rows]
-    if index.size and policies.flags.c_contiguous:
-        base = np.frombuffer(mapping, dtype=np.uint8).ctypes.data
-        first = policies.ctypes.data - base  # the array's offset in the mapping (past the .npy header)
-        index = np.unique(index)
-        breaks = np.flatnonzero(np.diff(index) != 1) + 1  # runs of consecutive rows: one range each
-        row_bytes = policies.strides[0]
-        for run in np.split(index, breaks):
-            start = (first + int(run[0]) * row_bytes) // mmap.PAGESIZE * mmap.PAGESIZE
-            stop = first + (int(run[-1]) + 1) * row_bytes
-            mapping.madvise(mmap.MADV_DONTNEED, start, stop - start)  # clean shared pages: kept in the file
+    if mapping is not None and getattr(policies, "mode", None) in ("r", "r+") and hasattr(mmap, "MADV_DONTNEED"):
+        mapping.madvise(mmap.MADV_DONTNEED)  # clean shared pages: dropped from this process, kept in the file
     return out

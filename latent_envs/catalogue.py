@@ -267,7 +267,16 @@ def register_task(
     return spec
 
 
+def user_tasks() -> tuple[TaskSpec, ...]:
+    """The tasks registered with :func:`register_task`, in order."""
+    return tuple(_USER_TASKS.values())
+
+
 def _restore_task(fields: dict[str, Any]) -> TaskSpec:
+    """A user's task unpickled: registered here, unless it already is (a worker that unpickled
+    it before holds it, its reward function a copy of the same)."""
+    if fields["id"] in _USER_TASKS:
+        return _USER_TASKS[fields["id"]]
     return register_task(fields.pop("id"), fields.pop("family"), **fields)
 
 

@@ -43,7 +43,7 @@ from tqdm.auto import tqdm
 
 from ._checks import MAX_SEED, check_integer
 from ._io import atomic_write, read_json, safe_name, writable_folder
-from .catalogue import NAMESPACE, find_task
+from .catalogue import NAMESPACE, TaskSpec, find_task, user_tasks
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .decoder import load_decoder
 from .engine import Evaluation, _ByTask, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
@@ -230,7 +230,8 @@ def evaluate_sharded(
     bounds = _shard_bounds(n, shards, 4 * fam.num_params, ray)
     ids = [t.spec.id for t in compiled]
     shard = _remote(_evaluate_shard)
-    refs = [shard.remote(ids, source, a, b, fam.size, episodes, seed + a * episodes if np.ndim(seed) == 0
+    specs = [t.spec for t in compiled]  # a user's task travels by value and registers itself in the worker
+    refs = [shard.remote(specs, source, a, b, fam.size, episodes, seed + a * episodes if np.ndim(seed) == 0
                          else starts[a:b, 0]) for a, b in itertools.pairwise(bounds)]
     parts: list[Any] = [None] * len(refs)
     for i in _as_completed(ray, refs, progress, f"evaluate {family} on Ray", "policy", np.diff(bounds).tolist()):
@@ -244,13 +245,14 @@ def evaluate_sharded(
     )
 
 
-def _evaluate_shard(tasks: list[str], source: PolicyRecipe | np.ndarray, start: int, stop: int, size: str,
+def _evaluate_shard(tasks: list[TaskSpec], source: PolicyRecipe | np.ndarray, start: int, stop: int, size: str,
                     episodes: int, seed: int | np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Returns and lengths of policy rows ``[start, stop)`` of ``source``, on one thread."""
     torch.set_num_threads(1)
     params = source.params(slice(start, stop)) if isinstance(source, PolicyRecipe) else source[start:stop]
     try:
-        result = evaluate(tasks, params, policy=size, episodes=episodes, seed=seed, threads=1, progress=False)
+        result = evaluate([t.id for t in tasks], params, policy=size, episodes=episodes, seed=seed, threads=1,
+                          progress=False)
     except ValueError as error:
         raise ValueError(f"policy rows [{start}, {stop}): {error}") from None
     return dict(result.returns), dict(result.lengths)
@@ -419,7 +421,9 @@ def run_grid(
             spec = json.dumps(asdict(runs[i]), indent=2) + "\n"
             atomic_write(folders[i] / RUN_SPEC, lambda tmp, spec=spec: Path(tmp).write_text(spec))
         task = _remote(_optimize_run)
-        refs = [task.remote(runs[i], _absolute(runs[i].decoder), str(folders[i])) for i in todo]
+        ids = {runs[i].env_id for i in todo}  # the user's tasks that run travel by value and register in the workers
+        user = tuple(t for t in user_tasks() if t.latent_env_id in ids)
+        refs = [task.remote(runs[i], _absolute(runs[i].decoder), str(folders[i]), user) for i in todo]
         for j in _as_completed(ray, refs, progress, f"grid of {len(runs)} runs on Ray", "run"):
             i = todo[j]
             try:
@@ -476,8 +480,9 @@ def _absolute(decoder: str | None) -> str | None:
     return str(Path(decoder).resolve()) if decoder is not None and Path(decoder).exists() else decoder
 
 
-def _optimize_run(run: GridRun, decoder: str | None, folder: str) -> dict[str, Any]:
-    """Run ``run`` (with ``decoder``) into ``folder``; its summary."""
+def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[TaskSpec, ...] = ()) -> dict[str, Any]:
+    """Run ``run`` (with ``decoder``) into ``folder``; its summary. ``user``: the driver's tasks of
+    the user's own, registered here by their unpickling."""
     torch.set_num_threads(1)
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,

@@ -613,9 +613,9 @@ def test_cli_pretrain_then_evaluate(tmp_path, capsys):
         main(
             [
                 "pretrain",
-                "--env",
+                "--family",
                 "mountaincar",
-                "--policy",
+                "--size",
                 "small",
                 "--n",
                 "200",

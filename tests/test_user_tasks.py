@@ -10,11 +10,8 @@ import pytest
 import torch
 
 import latent_envs
+from latent_envs import catalogue
 from latent_envs.optimize import optimize
-
-BACK = latent_envs.register_task(
-    "test/HopperBackUpright-v0", family="hopper", description="upright while moving backward",
-    reward={"kind": "indicator", "feature": "x_velocity", "below": -0.2}, terminates_when="unhealthy")
 
 
 def x_velocity(features, terminated):
@@ -22,10 +19,24 @@ def x_velocity(features, terminated):
     return features["x_velocity"] * 1.0
 
 
-BY_FUNCTION = latent_envs.register_task("test/HopperVelocity-v0", family="hopper", reward=x_velocity,
-                                        terminates_when="unhealthy")
-BY_ENTRY = latent_envs.register_task("test/HopperVelocityEntry-v0", family="hopper",
-                                     reward={"kind": "feature", "feature": "x_velocity"}, terminates_when="unhealthy")
+DEFINITIONS = {
+    "test/HopperBackUpright-v0": {"description": "upright while moving backward", "terminates_when": "unhealthy",
+                                  "reward": {"kind": "indicator", "feature": "x_velocity", "below": -0.2}},
+    "test/HopperVelocity-v0": {"reward": x_velocity, "terminates_when": "unhealthy"},
+    "test/HopperVelocityEntry-v0": {"reward": {"kind": "feature", "feature": "x_velocity"},
+                                    "terminates_when": "unhealthy"},
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def tasks():
+    """The tasks of this module, registered for its tests only (the others see the catalogue alone)."""
+    specs = [latent_envs.register_task(task_id, "hopper", **d) for task_id, d in DEFINITIONS.items()]
+    yield specs
+    for spec in specs:
+        catalogue._USER_TASKS.pop(spec.id)
+        for env_id in (spec.env_id, spec.latent_env_id):
+            gym.registry.pop(env_id)
 
 
 def gym_returns(env_id: str, params: np.ndarray, seed: int) -> list[float]:
@@ -45,47 +56,51 @@ def gym_returns(env_id: str, params: np.ndarray, seed: int) -> list[float]:
     return returns
 
 
-def test_a_task_of_ones_own_has_its_ids_and_runs_in_the_engine_as_in_its_env():
-    assert (BACK.env_id, BACK.latent_env_id) == ("test/HopperBackUpright-v0", "test/LatentHopperBackUpright-v0")
+def test_a_task_of_ones_own_has_its_ids_and_runs_in_the_engine_as_in_its_env(tasks):
+    back, by_function, _ = tasks
+    assert (back.env_id, back.latent_env_id) == ("test/HopperBackUpright-v0", "test/LatentHopperBackUpright-v0")
     assert "test/HopperBackUpright-v0" in latent_envs.list_tasks("hopper")
     assert "test/LatentHopperBackUpright-v0" in latent_envs.list_tasks("hopper", latent=True)
     family = latent_envs.policy_family("hopper", "medium")
     params = family.init(0, range(4))
-    result = latent_envs.evaluate([BACK.env_id, BY_FUNCTION.env_id, "HopperForward-v0"], params, seed=7,
+    result = latent_envs.evaluate([back.env_id, by_function.env_id, "HopperForward-v0"], params, seed=7,
                                   progress=False)
-    for task in (BACK, BY_FUNCTION):  # an indicator and a continuous reward, equal step for step
+    for task in (back, by_function):  # an indicator and a continuous reward, equal step for step
         assert result.returns[task.env_id][:, 0].tolist() == gym_returns(task.env_id, params, 7)
-    assert np.abs(result.returns[BY_FUNCTION.env_id]).max() > 0
+    assert np.abs(result.returns[by_function.env_id]).max() > 0
 
 
-def test_a_reward_function_scores_as_its_catalogue_entry():
+def test_a_reward_function_scores_as_its_catalogue_entry(tasks):
+    _, by_function, by_entry = tasks
     params = latent_envs.policy_family("hopper", "medium").init(1, range(16))
-    result = latent_envs.evaluate([BY_FUNCTION.env_id, BY_ENTRY.env_id], params, seed=0, progress=False)
-    np.testing.assert_array_equal(result.returns[BY_FUNCTION.env_id], result.returns[BY_ENTRY.env_id])
-    assert np.abs(result.returns[BY_FUNCTION.env_id]).max() > 0
+    result = latent_envs.evaluate([by_function.env_id, by_entry.env_id], params, seed=0, progress=False)
+    np.testing.assert_array_equal(result.returns[by_function.env_id], result.returns[by_entry.env_id])
+    assert np.abs(result.returns[by_function.env_id]).max() > 0
 
 
-def test_its_latent_twin_steps_searches_and_pickles(tmp_path):
-    env = gym.make(BACK.latent_env_id)
+def test_its_latent_twin_steps_searches_and_pickles(tmp_path, tasks):
+    back = tasks[0]
+    env = gym.make(back.latent_env_id)
     env.reset(seed=0)
     _, reward, *_, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
-    assert reward == info["task_returns"][BACK.id]
+    assert reward == info["task_returns"][back.id]
     for mode in ("sync", "async"):
-        envs = gym.make_vec(BACK.latent_env_id, num_envs=2, vectorization_mode=mode)
+        envs = gym.make_vec(back.latent_env_id, num_envs=2, vectorization_mode=mode)
         envs.reset(seed=0)
         rewards = envs.step(np.zeros((2, *envs.single_action_space.shape), dtype=np.float32))[1]
         envs.close()
         assert rewards.shape == (2,) and np.isfinite(rewards).all()
-    run = optimize(BACK.latent_env_id, seed=0, out=tmp_path / "run", generations=2, warm_start=8,
+    run = optimize(back.latent_env_id, seed=0, out=tmp_path / "run", generations=2, warm_start=8,
                    final_episodes=2, curve_episodes=0, progress=False)
     assert np.isfinite(run.final_return) and run.env_steps > 0
-    assert pickle.loads(pickle.dumps(BACK)) is BACK
+    assert pickle.loads(pickle.dumps(back)) is back
 
 
-def test_a_pickled_task_registers_itself_in_a_fresh_process():
+def test_a_pickled_task_registers_itself_in_a_fresh_process(tasks):
+    back = tasks[0]
     code = ("import pickle, sys, gymnasium as gym; spec = pickle.loads(sys.stdin.buffer.read()); "
             "env = gym.make(spec.env_id); env.reset(seed=0); print(spec.id, env.unwrapped.task.spec.description)")
-    out = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(BACK), capture_output=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(back), capture_output=True, timeout=120)
     assert out.returncode == 0, out.stderr.decode()
     assert out.stdout.decode().strip() == "test/HopperBackUpright-v0 upright while moving backward"
 
@@ -101,9 +116,30 @@ def test_a_pickled_task_registers_itself_in_a_fresh_process():
      "already registered with another definition"),
     ("test/HopperX-v0", {"terminates_when": 3}, "terminates_when must name a boolean feature"),
 ])
-def test_bad_task_definitions_are_refused_by_name(task_id, kwargs, message):
+def test_bad_task_definitions_are_refused_by_name(task_id, kwargs, message, tasks):
+    back = tasks[0]
     args = {"family": "hopper", "reward": {"kind": "feature", "feature": "x_velocity"}, **kwargs}
     with pytest.raises(ValueError, match=message):
         latent_envs.register_task(task_id, **args)
-    assert latent_envs.register_task(BACK.id, "hopper", dict(BACK.reward), BACK.terminates_when,
-                                     description=BACK.description) is BACK  # the same definition: a no-op
+    assert latent_envs.register_task(back.id, "hopper", dict(back.reward), back.terminates_when,
+                                     description=back.description) is back  # the same definition: a no-op
+
+
+def test_ray_workers_see_the_tasks_of_ones_own(tmp_path, tasks):
+    ray = pytest.importorskip("ray")
+    from latent_envs.distributed import PolicyRecipe, evaluate_sharded, grid, run_grid
+
+    back, _, by_entry = tasks  # a reward function travels if the workers can import it (or by value from __main__)
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        recipe = PolicyRecipe("hopper", "medium", seed=0, indices=range(8))
+        sharded = evaluate_sharded([back.env_id, by_entry.env_id], recipe, seed=3, shards=2, progress=False)
+        local = latent_envs.evaluate([back.env_id, by_entry.env_id], recipe.params(), seed=3, progress=False)
+        for task in (back, by_entry):
+            np.testing.assert_array_equal(sharded.returns[task.id], local.returns[task.id])
+        (outcome,) = run_grid(grid([back.latent_env_id], ["cma"], [0], generations=1, warm_start=4, final_episodes=1,
+                                   curve_episodes=0), tmp_path / "grid", progress=False)
+        assert outcome.status == "finished", outcome.error
+        assert outcome.summary["env_id"] == back.latent_env_id
+    finally:
+        ray.shutdown()
