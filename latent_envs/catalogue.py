@@ -19,6 +19,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -28,6 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ._checks import check_number
 from .rewards import make_reward
 
 NAMESPACE = "latent_envs"
@@ -120,8 +123,9 @@ class FamilySpec:
 
     @property
     def task_ids(self) -> tuple[str, ...]:
-        """Its tasks' ids (without namespace), in catalogue order."""
-        return tuple(self.tasks)
+        """Its tasks' ids (without namespace), in catalogue order, then those of the user's own
+        registered on it (:func:`register_task`)."""
+        return (*self.tasks, *(t.id for t in _USER_TASKS.values() if t.family == self.name))
 
     def __reduce__(self) -> tuple[Any, tuple[str]]:
         """Pickle (and copy) by reference: the catalogue entry of the same name."""
@@ -251,6 +255,12 @@ def register_task(
         reward = MappingProxyType(dict(reward))
     if terminates_when is not None and not isinstance(terminates_when, str):
         raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}")
+    if reward_threshold is not None:
+        check_number("reward_threshold", reward_threshold, low=-math.inf, high=math.inf)
+    for name, value, kind in (("description", description, str), ("search", search, Mapping),
+                              ("decoder", decoder, str)):
+        if value is not None and not isinstance(value, kind):
+            raise ValueError(f"{name} must be a {kind.__name__}, got {value!r}")
     spec = TaskSpec(id=task_id, family=family, description=description, reward=reward,
                     terminates_when=terminates_when, reward_threshold=reward_threshold,
                     search=MappingProxyType({**entry.search, **(search or {})}), decoder=decoder)
@@ -265,6 +275,32 @@ def register_task(
     _USER_TASKS[task_id] = spec
     register_with_gymnasium(spec)
     return spec
+
+
+#: what a task entry of a task file may hold (its reward an entry: a file holds no code)
+_TASK_FILE_KEYS = ("family", "reward", "terminates_when", "reward_threshold", "description", "search", "decoder")
+
+
+def register_task_file(path: str | os.PathLike) -> tuple[TaskSpec, ...]:
+    """Register the tasks of a JSON file ``{"tasks": {"NS/Name-vN": {"family": ..., "reward":
+    {...}, ...}}}`` (the arguments of :func:`register_task`, the reward a catalogue entry); a
+    ValueError naming the file and the task if one is malformed."""
+    from ._io import read_json
+
+    data = read_json(path, "task file")
+    if not isinstance(data, dict) or not isinstance(data.get("tasks"), dict) or set(data) != {"tasks"}:
+        raise ValueError(f'{path}: a task file is {{"tasks": {{"NS/Name-vN": {{"family": ..., "reward": ...}}}}}}')
+    specs = []
+    for task_id, entry in data["tasks"].items():
+        if not isinstance(entry, dict) or not {"family", "reward"} <= set(entry) <= set(_TASK_FILE_KEYS) or not (
+                isinstance(entry["reward"], dict)):
+            raise ValueError(f"{path}: task {task_id!r} must be an object with family and reward (an object) and "
+                             f"at most {', '.join(_TASK_FILE_KEYS)}")
+        try:
+            specs.append(register_task(task_id, **entry))
+        except (TypeError, ValueError, KeyError) as error:
+            raise ValueError(f"{path}: task {task_id!r}: {error}") from None
+    return tuple(specs)
 
 
 def user_tasks() -> tuple[TaskSpec, ...]:

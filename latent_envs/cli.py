@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._checks import MAX_SEED, check_integer
-from .catalogue import FAMILY_NAMES, load_family
+from .catalogue import FAMILY_NAMES, register_task_file
 
 if TYPE_CHECKING:
     import torch
@@ -204,10 +204,11 @@ def _grid(args: argparse.Namespace) -> int:
 
 
 def _tasks(args: argparse.Namespace) -> int:
+    from .catalogue import all_tasks
+
     print(f"{'task id':<36} {'latent twin (action: a latent code)':<44} description")
-    for name in FAMILY_NAMES:
-        for task in load_family(name).tasks.values():
-            print(f"{task.env_id:<36} {task.latent_env_id:<44} {task.description}")
+    for task in all_tasks().values():
+        print(f"{task.env_id:<36} {task.latent_env_id:<44} {task.description}")
     return 0
 
 
@@ -257,6 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--gym-packages", nargs="+", default=[], metavar="MODULE",
                         help="import these modules first: the user's own env modules, which register their envs "
                         "with Gymnasium (Gymnasium-Robotics' envs need none)")
+    common.add_argument("--task-file", nargs="+", default=[], metavar="FILE",
+                        help="JSON files of tasks of your own, registered first: {\"tasks\": {\"NS/Name-vN\": "
+                        "{\"family\": ..., \"reward\": {...}, \"terminates_when\": ...}}} (see the README)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     random = sub.add_parser(
@@ -416,6 +420,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _terminate)
     try:
         _import_gym_packages(args.gym_packages)
+        for path in args.task_file:
+            register_task_file(path)
         return args.run(args)
     except BrokenPipeError:  # the reader of stdout stopped early (e.g. | head): end quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

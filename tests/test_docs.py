@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import json
 import re
 import runpy
 import shlex
@@ -20,6 +21,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 
 import latent_envs
@@ -65,7 +67,15 @@ def commands(code: str) -> list[list[str]]:
 
 def cases() -> list[tuple[str, int, str, str]]:
     return [(page, line, lang, code) for page in PAGES for lang, line, code in blocks(page)
-            if lang in ("python", "bash", "sh")]
+            if lang in ("python", "bash", "sh", "json")]
+
+
+def file_name(page: str, line: int) -> str | None:
+    """The file a JSON block shows: ``NAME.json`` where the paragraph before it ends "With `NAME.json`:"."""
+    before = (ROOT / page).read_text().splitlines()[: line - 1]
+    text = " ".join(before[-3:])
+    match = re.search(r"`([\w.-]+\.json)`:\s*$", text)
+    return match.group(1) if match else None
 
 
 def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -120,10 +130,29 @@ def folders(tmp_path_factory) -> Iterator[dict[str, Path]]:
         ray.shutdown()
 
 
+@pytest.fixture
+def forget_new_tasks():
+    """The tasks a block registers (``register_task``) are forgotten after it."""
+    from latent_envs import catalogue
+
+    before = {t.id for t in catalogue.user_tasks()}
+    yield
+    for spec in [t for t in catalogue.user_tasks() if t.id not in before]:
+        catalogue._USER_TASKS.pop(spec.id)
+        for env_id in (spec.env_id, spec.latent_env_id):
+            gym.registry.pop(env_id)
+
+
 @pytest.mark.parametrize(("page", "line", "lang", "code"), cases(), ids=[f"{c[0]}:{c[1]}" for c in cases()])
-def test_the_docs_code_runs(page, line, lang, code, folders, monkeypatch, capsys):
+def test_the_docs_code_runs(page, line, lang, code, folders, monkeypatch, capsys, forget_new_tasks):
     monkeypatch.chdir(folders[page])
     tiny_budgets(monkeypatch)
+    if lang == "json":  # data: well-formed, and written where the page names its file
+        json.loads(code)
+        name = file_name(page, line)
+        if name is not None:
+            (folders[page] / name).write_text(code)
+        return
     if lang == "python":
         if code.lstrip().startswith("import functools") and "from .mujoco import" in code:
             compile(code, f"{page}:{line}", "exec")  # a module template for latent_envs/envs/: it compiles
@@ -151,8 +180,6 @@ def test_every_shrunk_budget_is_still_on_its_page():
 
 
 def test_the_example_catalogue_entry_of_adding_a_family_loads():
-    import json
-
     (entry,) = [code for lang, _, code in blocks("docs/adding-a-family.md") if lang == "json"]
     family = family_from_json(json.loads(entry))
     assert family.name == "swimmer" and family.observation_dim == 8 and family.task_ids == ("SwimmerForward-v0",)

@@ -143,3 +143,54 @@ def test_ray_workers_see_the_tasks_of_ones_own(tmp_path, tasks):
         assert outcome.summary["env_id"] == back.latent_env_id
     finally:
         ray.shutdown()
+
+
+@pytest.fixture
+def forget_file_tasks():
+    """Unregisters the tasks of namespace ``file`` after the test."""
+    yield
+    for spec in [t for t in catalogue.user_tasks() if t.id.startswith("file/")]:
+        catalogue._USER_TASKS.pop(spec.id)
+        for env_id in (spec.env_id, spec.latent_env_id):
+            gym.registry.pop(env_id)
+
+
+STILL = {"tasks": {"file/HopperStill-v0": {
+    "family": "hopper", "terminates_when": "unhealthy", "description": "standing still",
+    "reward": {"kind": "indicator", "feature": "x_velocity", "between": [-0.1, 0.1]}}}}
+
+
+def test_a_task_file_registers_its_tasks_for_every_command(tmp_path, capsys, forget_file_tasks):
+    import json
+
+    from latent_envs.cli import main
+
+    path = tmp_path / "tasks.json"
+    path.write_text(json.dumps(STILL))
+    assert main(["tasks", "--task-file", str(path)]) == 0
+    assert "file/HopperStill-v0" in capsys.readouterr().out
+    assert main(["optimize", "file/LatentHopperStill-v0", "--task-file", str(path), "--algo", "cma", "--generations",
+                 "1", "--warm-start", "4", "--final-episodes", "1", "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["env_id"] == "file/LatentHopperStill-v0"
+    assert "file/HopperStill-v0" in latent_envs.load_family("hopper").task_ids  # evaluate's recovery scores it
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("{", "task file is corrupt"),
+    ('{"tasks": []}', "a task file is"),
+    ('{"tasks": {"file/X-v0": {"family": "hopper", "reward": "__import__(\'os\')"}}}', "reward (an object)"),
+    ('{"tasks": {"file/X-v0": {"family": "hopper", "reward": {"kind": "feature", "feature": "z"}, "code": 1}}}',
+     "at most family"),
+    ('{"tasks": {"file/X-v0": {"family": "hopper", "reward": {"kind": "feature"}}}}', "task 'file/X-v0'"),
+    ('{"tasks": {"file/X-v0": {"family": "hopper", "reward": {"kind": "feature", "feature": "z"}, '
+     '"reward_threshold": "high"}}}', "reward_threshold must be a finite number"),
+])
+def test_a_malformed_task_file_is_one_line_naming_it(tmp_path, capsys, content, message, forget_file_tasks):
+    from latent_envs.cli import main
+
+    path = tmp_path / "tasks.json"
+    path.write_text(content)
+    assert main(["tasks", "--task-file", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err and message in err, err
