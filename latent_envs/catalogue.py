@@ -351,13 +351,12 @@ def parse_task_id(env_id: str) -> tuple[str, bool]:
     return f"{prefix}{name.removeprefix('Latent') if latent else name}-v{version}", latent
 
 
-def is_task(task_id: str) -> bool:
-    """Whether ``task_id`` names a task of the catalogue or of the user's (not its latent twin)."""
+def names_task(env_id: str) -> bool:
+    """Whether ``env_id`` names a task of the catalogue or of the user's, or its latent twin."""
     try:
-        find_task(task_id)
+        return parse_task_id(env_id)[0] in all_tasks()
     except ValueError:
         return False
-    return True
 
 
 def find_task(task_id: str) -> TaskSpec:

@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from ._checks import check_integer, check_memory
 from ._io import read_rows
-from .catalogue import is_task, load_family, parse_task_id
+from .catalogue import load_family, names_task, parse_task_id
 from .device import Device, resolve_device
 from .envs import Task, make_simulator
 from .envs.base import Simulator
@@ -96,11 +96,15 @@ def _resolve_tasks(tasks: str | Sequence[str]) -> list[Task]:
     ids = [tasks] if isinstance(tasks, str) else list(tasks)
     if not ids:
         raise ValueError("no tasks given")
+    compiled = []
     for t in ids:
-        if isinstance(t, str) and t in gym.registry and not is_task(t):
-            raise ValueError(f"{t!r} is a Gymnasium env outside the catalogue: pass its policy family as policy= "
-                             "(a decoder's .family, or policy_family(profile_env(id)[0], size))")
-    compiled = [Task.from_id(t) for t in ids]
+        try:
+            compiled.append(Task.from_id(t))
+        except ValueError:
+            if isinstance(t, str) and t in gym.registry and not names_task(t):
+                raise ValueError(f"{t!r} is a Gymnasium env outside the catalogue: pass its policy family as "
+                                 "policy= (a decoder's .family, or policy_family(profile_env(id)[0], size))") from None
+            raise
     families = {t.spec.family for t in compiled}
     if len(families) > 1:
         raise ValueError(f"tasks of one family only, got {sorted(families)}: evaluate each family separately")
