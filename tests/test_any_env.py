@@ -129,6 +129,8 @@ def test_envs_the_method_cannot_drive_are_refused_naming_the_reason():
         profile_env("test/Endless-v0")
     with pytest.raises(ValueError, match="outside the catalogue: pass its policy family"):
         latent_envs.evaluate("Pendulum-v1", np.zeros((1, 4481), np.float32))
+    with pytest.raises(ValueError, match="a latent task id where a task id is wanted"):  # registered, yet ours
+        latent_envs.evaluate("latent_envs/LatentHopperJump-v0", np.zeros((1, 1539), np.float32))
     with pytest.raises(ValueError, match="bounded"):
         adapt(_unbounded_actions())
 
