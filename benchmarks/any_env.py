@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 import latent_envs
+from latent_envs.gym_family import NUM_ENVS
 from latent_envs.probes import profile_env
-from latent_envs.vector_rollout import NUM_ENVS, rollout
 
 ENVS = ("Pendulum-v1", "InvertedPendulum-v5", "Swimmer-v5")
 
@@ -63,7 +63,8 @@ def main() -> None:
         rates = {}
         for mode in ("sync", "async"):
             start = time.perf_counter()
-            returns, lengths = rollout(family, policy, params, seeds, vectorization=mode)
+            result = latent_envs.evaluate(env_id, params, policy=policy, vectorization=mode)
+            returns, lengths = result.returns[env_id][:, 0], result.lengths[env_id][:, 0]
             rates[mode] = lengths.sum() / (time.perf_counter() - start)
             if not np.array_equal(returns[: args.baseline_policies], base_returns):
                 raise SystemExit(f"{env_id}: {mode} returns differ from the plain loop's")

@@ -35,9 +35,10 @@ from ._checks import check_integer, check_number
 from ._io import atomic_write, parse_json
 from .dataset import PolicyDataset
 from .device import Device, resolve_device
-from .gym_family import MAX_LR, GymFamily
-from .policies import MLPPolicyFamily, family_spec
-from .probes import action_signatures, probe_states
+from .family import Family, resolve_family
+from .gym_family import MAX_LR
+from .policies import MLPPolicyFamily
+from .probes import action_signatures
 
 #: the largest latent dimension, epochs and seed accepted (from arguments or files)
 MAX_LATENT_DIM, MAX_EPOCHS, MAX_SEED = 1024, 100_000, 2**63
@@ -153,16 +154,16 @@ class TrainResult:
 
 
 def _dataset_key(dataset: PolicyDataset) -> list:
-    return [dataset.family_name, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k, len(dataset)]
+    return [dataset.family.name, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k, len(dataset)]
 
 
 #: the format tag of a training checkpoint: tensors in safetensors, the rest as JSON in its metadata
 CHECKPOINT_FORMAT = "latent-envs-checkpoint/1"
 
 
-def resolve_config(config: TrainConfig, family: str | GymFamily) -> TrainConfig:
+def resolve_config(config: TrainConfig, family: str | Family) -> TrainConfig:
     """``config`` with its learning rate resolved (the family's rate if ``lr`` is None)."""
-    return config if config.lr is not None else replace(config, lr=family_spec(family).autoencoder_lr)
+    return config if config.lr is not None else replace(config, lr=resolve_family(family).autoencoder_lr)
 
 
 def read_checkpoint(
@@ -309,8 +310,8 @@ def train_autoencoder(
 ) -> TrainResult:
     """Train on ``dataset``; resume from ``checkpoint`` if it exists, and update it every epoch.
 
-    ``states`` are the probe states of the behaviour loss (default: the catalogue family's; a
-    :class:`~latent_envs.gym_family.GymFamily` dataset needs those it was generated on).
+    ``states`` are the probe states of the behaviour loss (default: the family's; a dataset of an
+    env outside the catalogue needs those it was generated on).
 
     ``stop_after`` ends the run after that many epochs in this call (to test resumption).
     ``device`` holds the model, the batches and the probe states, and computes the behaviour
@@ -332,9 +333,7 @@ def train_autoencoder(
     if len(train_rows) < 1 or n_hold < 1:
         raise ValueError(f"dataset of {n} policies is too small for a {config.holdout:.0%} hold-out")
     if states is None:
-        if isinstance(dataset.family, GymFamily):
-            raise ValueError(f"training on {dataset.family_name} policies needs their probe states (see profile_env)")
-        states = probe_states(dataset.family)
+        states = dataset.family.probe_states()
     states = torch.from_numpy(np.array(states, dtype=np.float32))
     targets = torch.from_numpy(action_signatures(family, params.numpy(), states.numpy(), device=device))
     targets = targets.reshape(n, len(states), -1).to(device)

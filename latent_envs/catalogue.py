@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from types import MappingProxyType
@@ -94,9 +95,9 @@ class ProbeSpec:
     seed: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FamilySpec:
-    """An environment family's catalogue entry."""
+    """An environment family's catalogue entry: a :class:`~latent_envs.family.Family`."""
 
     name: str
     title: str
@@ -127,9 +128,64 @@ class FamilySpec:
         registered on it (:func:`register_task`)."""
         return (*self.tasks, *(t.id for t in _USER_TASKS.values() if t.family == self.name))
 
+    def find_tasks(self, ids: Sequence[str]) -> list[TaskSpec]:
+        """The tasks ``ids`` name (see :func:`find_task`); a ValueError unless they are this family's."""
+        specs = [find_task(i) for i in ids]
+        families = sorted({s.family for s in specs})
+        if len(families) > 1:
+            raise ValueError(f"tasks of one family only, got {families}: evaluate each family separately")
+        if families != [self.name]:
+            raise ValueError(f"the policy family is for {self.name}, the tasks are {families[0]}'s")
+        return specs
+
+    def probe_states(self) -> np.ndarray:
+        """``(M, S)`` float32 probe states, laid out over the box as its ``probes`` say (read-only)."""
+        return _probe_states(self.name)
+
+    def default_chunk(self, vectorization: str = "sync") -> int:
+        """Episodes the engine simulates at once by default: :attr:`engine_chunk`."""
+        _check_vectorization(self.name, vectorization)
+        return self.engine_chunk
+
+    def simulator(self, capacity: int, threads: int = 1, vectorization: str = "sync") -> Any:
+        """Its batched simulator (:class:`latent_envs.envs.Simulator`) of ``capacity`` episodes at once, on at
+        most ``threads`` threads: the ``simulator`` of its module (:class:`latent_envs.envs.FamilyModule`)."""
+        _check_vectorization(self.name, vectorization)
+        return importlib.import_module(self.module).simulator(capacity, threads)
+
+    def wrap_env(self, env: gym.Env) -> gym.Env:
+        """``env`` as it is: its policies see its task envs' observations and act in their ``[-1, 1]``
+        boxes."""
+        return env
+
+    def to_json(self) -> str:
+        """Its form in datasets and decoder cards: its name."""
+        return self.name
+
     def __reduce__(self) -> tuple[Any, tuple[str]]:
         """Pickle (and copy) by reference: the catalogue entry of the same name."""
         return load_family, (_catalogue_id(self, load_family, self.name),)
+
+
+def _check_vectorization(family: str, vectorization: str) -> None:
+    if vectorization != "sync":
+        raise ValueError(f"{family} steps in one batched simulator: vectorization {vectorization!r} is for Gymnasium "
+                         "envs outside the catalogue (sync or async sub-envs)")
+
+
+@functools.cache
+def _probe_states(name: str) -> np.ndarray:
+    spec = load_family(name)
+    low, high, probes = spec.observation_low, spec.observation_high, spec.probes
+    if probes.kind == "grid":
+        side = int(np.ceil(np.sqrt(probes.count)))
+        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high, strict=True)]
+        states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(low))
+    else:
+        states = np.random.default_rng(probes.seed).uniform(low, high, size=(probes.count, len(low)))
+    states = states.astype(np.float32)
+    states.setflags(write=False)
+    return states
 
 
 def _catalogue_id(entry: TaskSpec | FamilySpec, lookup: Any, key: str) -> str:

@@ -19,10 +19,10 @@ import numpy as np
 from ._checks import MAX_SEED, check_integer, check_memory, check_number
 from ._io import atomic_write, parse_json
 from .device import Device, resolve_device
-from .gym_family import GymFamily
+from .family import Family, resolve_family
 from .novelty import novelty
 from .policies import MLPPolicyFamily, policy_family
-from .probes import action_signatures, probe_states
+from .probes import action_signatures
 
 _FORMAT = "latent-envs-dataset/1"
 #: the most policies a dataset may generate (its indices are int64, its scores float32 of each)
@@ -33,13 +33,13 @@ MAX_POLICIES = 10**9
 class PolicyDataset:
     """The recipe of a novelty-filtered policy dataset.
 
-    ``family`` is a catalogue name or a :class:`~latent_envs.gym_family.GymFamily` (stored as
-    its JSON); ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all
+    ``family`` is a :class:`~latent_envs.family.Family` (given as one or a catalogue name; stored
+    as its JSON form); ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all
     ``n`` generated policies (mean distance to their ``k`` nearest neighbours' actions on the
     family's probe states); ``timings`` the seconds each stage took.
     """
 
-    family: str | GymFamily
+    family: Family
     size: str
     seed: int
     n: int
@@ -49,14 +49,12 @@ class PolicyDataset:
     novelty: np.ndarray = field(repr=False)
     timings: dict[str, float] = field(default_factory=dict, compare=False)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "family", resolve_family(self.family))
+
     @property
     def policy_family(self) -> MLPPolicyFamily:
         return policy_family(self.family, self.size)
-
-    @property
-    def family_name(self) -> str:
-        """The family's name: a catalogue family, or the Gymnasium id of a GymFamily."""
-        return self.family.name if isinstance(self.family, GymFamily) else self.family
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -69,7 +67,7 @@ class PolicyDataset:
         """Write the recipe to ``path`` (``.npz``) atomically."""
         path = Path(path)
         meta = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("indices", "novelty", "family")}
-        meta["family"] = self.family.to_json() if isinstance(self.family, GymFamily) else self.family
+        meta["family"] = self.family.to_json()
         arrays = {"meta": np.array(json.dumps({"format": _FORMAT, **meta})), "indices": self.indices,
                   "novelty": self.novelty}
 
@@ -92,13 +90,11 @@ class PolicyDataset:
         if not isinstance(meta, dict) or meta.pop("format", None) != _FORMAT:
             raise ValueError(f"{path}: not a {_FORMAT} file")
         try:
-            if isinstance(meta.get("family"), dict):
-                meta["family"] = GymFamily.from_json(meta["family"])
+            if not isinstance(meta.get("family"), (str, dict)) or not isinstance(meta.get("size"), str):
+                raise ValueError("family and size must be names")
             dataset = cls(indices=indices, novelty=scores, **meta)
             check_recipe(dataset.n, dataset.keep, dataset.k)
             check_integer("seed", dataset.seed, 0, MAX_SEED)
-            if not isinstance(dataset.size, str) or not isinstance(dataset.family, (str, GymFamily)):
-                raise ValueError("family and size must be names")
             dataset.policy_family  # noqa: B018 - a ValueError for an unknown family or size
         except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: malformed dataset recipe ({error})") from None
@@ -116,7 +112,7 @@ def check_recipe(n: int, keep: float, k: int) -> None:
 
 
 def generate_dataset(
-    family: str | GymFamily,
+    family: str | Family,
     size: str = "medium",
     n: int = 10_000,
     seed: int = 0,
@@ -130,8 +126,8 @@ def generate_dataset(
 
     ``keep=0.9`` reads the paper's "10% novelty-based cut-down" as dropping the 10% least
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
-    between the policies' actions on the probe ``states`` (default: the catalogue family's,
-    :func:`~latent_envs.probes.probe_states`; a GymFamily's come from
+    between the policies' actions on the probe ``states`` (default: the family's
+    :meth:`~latent_envs.family.Family.probe_states`; those of an env outside the catalogue come from
     :func:`~latent_envs.probes.profile_env`), by exact kNN. ``device`` is where the
     policies' actions are computed; the kNN runs on the CPU.
     """
@@ -139,15 +135,13 @@ def generate_dataset(
     device = resolve_device(device)
     fam = policy_family(family, size)
     if states is None:
-        if isinstance(family, GymFamily):
-            raise ValueError(f"a dataset of {family.env_id} needs its probe states (see profile_env)")
-        states = probe_states(family)
+        states = fam.spec.probe_states()
     check_memory(f"the action signatures of {n:,} policies", n * len(states) * fam.action_dim * 4)
     timings = {}
     start = time.perf_counter()
     signatures = policy_signatures(fam, seed, 0, n, states, device)
     timings["generate"] = time.perf_counter() - start
-    return select_novel(family, size, seed, keep, k, signatures, timings, progress)
+    return select_novel(fam.spec, size, seed, keep, k, signatures, timings, progress)
 
 
 #: policies regenerated at a time by :func:`policy_signatures`
@@ -165,7 +159,7 @@ def policy_signatures(fam: MLPPolicyFamily, seed: int, start: int, stop: int, st
     return signatures
 
 
-def select_novel(family: str | GymFamily, size: str, seed: int, keep: float, k: int, signatures: np.ndarray,
+def select_novel(family: str | Family, size: str, seed: int, keep: float, k: int, signatures: np.ndarray,
                  timings: dict[str, float], progress: bool | None = None) -> PolicyDataset:
     """The dataset of the ``n = len(signatures)`` policies of ``seed`` that keeps their most novel
     fraction ``keep`` (``k`` neighbours); the novelty filter's seconds are added to ``timings``."""

@@ -26,7 +26,7 @@ from ._checks import check_integer
 from ._io import atomic_write, read_json
 from .autoencoder import MAX_LATENT_DIM, decoder_network
 from .device import Device, resolve_device
-from .gym_family import GymFamily
+from .family import Family, resolve_family
 from .policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
@@ -209,10 +209,10 @@ class Decoder:
         return cls(network, tensors["mean"].float(), tensors["std"].float(), tensors["codes_quantiles"], card)
 
 
-def card_family(card: Mapping[str, Any]) -> str | GymFamily:
+def card_family(card: Mapping[str, Any]) -> Family:
     """The family a decoder card names: a catalogue name, or the GymFamily of its ``env`` entry
     (read as data: nothing it names is imported)."""
-    return GymFamily.from_json(card["env"]) if "env" in card else card["family"]
+    return resolve_family(card["env"] if "env" in card else card["family"])
 
 
 def _jsonable(value: Any) -> Any:

@@ -46,7 +46,8 @@ from ._io import atomic_write, read_json, safe_name, writable_folder
 from .catalogue import NAMESPACE, TaskSpec, find_task, user_tasks
 from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .decoder import load_decoder
-from .engine import Evaluation, _ByTask, _resolve_policy, _resolve_tasks, episode_seeds, evaluate
+from .engine import Evaluation, episode_seeds, evaluate, resolve_policy, resolve_tasks
+from .family import Family, resolve_family
 from .optim.settings import ALGOS, SETTINGS, SearchSettings
 from .optimize import EVAL_SEED, OUTPUTS, _latent_id, _settings, optimize
 from .policies import MLPPolicyFamily, policy_family
@@ -138,7 +139,7 @@ class PolicyRecipe:
     """Policies ``policy_family(family, size).init(seed, indices)``: the rows of
     :func:`evaluate_sharded` that workers regenerate from these few numbers."""
 
-    family: str
+    family: Family  #: given as one or as a catalogue name
     size: str
     seed: int
     indices: np.ndarray  #: any sequence of non-negative integers, e.g. ``range(n)``; stored as int64
@@ -148,6 +149,7 @@ class PolicyRecipe:
         if (indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu")
                 or (indices.size and indices.min() < 0)):
             raise ValueError(f"indices must be a sequence of non-negative integers, got {self.indices!r}")
+        object.__setattr__(self, "family", resolve_family(self.family))
         object.__setattr__(self, "seed", check_integer("seed", self.seed, 0))
         object.__setattr__(self, "indices", indices.astype(np.int64))
         self.policy_family  # noqa: B018 - a ValueError for an unknown family or size
@@ -196,8 +198,7 @@ def evaluate_sharded(
         address, num_cpus: the Ray to use, see :func:`connect`.
         progress: a progress bar over the policies (default: on a terminal).
     """
-    compiled = _resolve_tasks(tasks)
-    family = compiled[0].spec.family
+    family, compiled = resolve_tasks(tasks, policy)
     check_integer("episodes", episodes)
     if shards is not None:
         check_integer("shards", shards)
@@ -205,9 +206,9 @@ def evaluate_sharded(
         policies = PolicyRecipe.of(policies)
     if isinstance(policies, PolicyRecipe):
         fam = policies.policy_family
-        if fam.family != family:
-            raise ValueError(f"the policies are of {fam.family}, the tasks of {family}")
-        if policy is not None and _resolve_policy(family, fam.num_params, policy).size != fam.size:
+        if fam.spec != family:
+            raise ValueError(f"the policies are of {fam.family}, the tasks of {family.name}")
+        if policy is not None and resolve_policy(family, fam.num_params, policy).size != fam.size:
             raise ValueError(f"policy {policy!r} is not the recipe's size, {fam.size!r}")
         n = len(policies)
     else:
@@ -215,7 +216,7 @@ def evaluate_sharded(
             shape = getattr(policies, "shape", None)
             raise ValueError(f"policies must be an (N, P) array or a PolicyRecipe, got {type(policies).__name__} "
                              f"of shape {shape}")
-        fam = _resolve_policy(family, int(policies.shape[1]), policy)
+        fam = resolve_policy(family, int(policies.shape[1]), policy)
         n = int(policies.shape[0])
     if n == 0:
         raise ValueError("no policies to evaluate (N = 0)")
@@ -230,28 +231,30 @@ def evaluate_sharded(
     bounds = _shard_bounds(n, shards, 4 * fam.num_params, ray)
     ids = [t.spec.id for t in compiled]
     shard = _remote(_evaluate_shard)
-    specs = [t.spec for t in compiled]  # a user's task travels by value and registers itself in the worker
-    refs = [shard.remote(specs, source, a, b, fam.size, episodes, seed + a * episodes if np.ndim(seed) == 0
+    user = [t for t in user_tasks() if t.id in ids]  # they travel by value and register themselves in the worker
+    refs = [shard.remote(ids, user, source, a, b, fam, episodes, seed + a * episodes if np.ndim(seed) == 0
                          else starts[a:b, 0]) for a, b in itertools.pairwise(bounds)]
     parts: list[Any] = [None] * len(refs)
-    for i in _as_completed(ray, refs, progress, f"evaluate {family} on Ray", "policy", np.diff(bounds).tolist()):
+    for i in _as_completed(ray, refs, progress, f"evaluate {family.name} on Ray", "policy", np.diff(bounds).tolist()):
         parts[i] = _get(ray, refs[i])
     return Evaluation(
         tasks=tuple(ids),
-        returns=_ByTask({t: np.concatenate([p[0][t] for p in parts]) for t in ids}),
-        lengths=_ByTask({t: np.concatenate([p[1][t] for p in parts]) for t in ids}),
+        returns={t: np.concatenate([p[0][t] for p in parts]) for t in ids},
+        lengths={t: np.concatenate([p[1][t] for p in parts]) for t in ids},
         seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
         episodes=episodes,
     )
 
 
-def _evaluate_shard(tasks: list[TaskSpec], source: PolicyRecipe | np.ndarray, start: int, stop: int, size: str,
-                    episodes: int, seed: int | np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Returns and lengths of policy rows ``[start, stop)`` of ``source``, on one thread."""
+def _evaluate_shard(tasks: list[str], user: list[TaskSpec], source: PolicyRecipe | np.ndarray, start: int,
+                    stop: int, policy: MLPPolicyFamily, episodes: int, seed: int | np.ndarray,
+                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Returns and lengths of policy rows ``[start, stop)`` of ``source``, on one thread (``user``: the
+    user's tasks among ``tasks``, registered here by their unpickling)."""
     torch.set_num_threads(1)
     params = source.params(slice(start, stop)) if isinstance(source, PolicyRecipe) else source[start:stop]
     try:
-        result = evaluate([t.id for t in tasks], params, policy=size, episodes=episodes, seed=seed, threads=1,
+        result = evaluate(tasks, params, policy=policy, episodes=episodes, seed=seed, threads=1,
                           progress=False)
     except ValueError as error:
         raise ValueError(f"policy rows [{start}, {stop}): {error}") from None

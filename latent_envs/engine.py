@@ -34,13 +34,11 @@ from tqdm.auto import tqdm
 
 from ._checks import check_integer, check_memory
 from ._io import read_rows
-from .catalogue import load_family, names_task, parse_task_id
+from .catalogue import find_task, load_family, names_task, parse_task_id
 from .device import Device, resolve_device
-from .envs import Task, make_simulator
-from .envs.base import Simulator
-from .gym_family import GymFamily
+from .envs.base import Simulator, Task
+from .family import Family
 from .policies import MLPPolicyFamily, policy_family
-from .vector_rollout import rollout
 
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 _BLOCK_BYTES = 32 * 2**20  # parameter bytes read from the input at a time
@@ -79,6 +77,10 @@ class Evaluation:
     seed: int | np.ndarray
     episodes: int
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "returns", _ByTask(self.returns))
+        object.__setattr__(self, "lengths", _ByTask(self.lengths))
+
     def mean_returns(self) -> dict[str, np.ndarray]:
         """``(N,)`` mean return per policy, per task."""
         return {t: r.mean(axis=1) for t, r in self.returns.items()}
@@ -92,37 +94,38 @@ class Evaluation:
         return "\n".join(rows)
 
 
-def _resolve_tasks(tasks: str | Sequence[str]) -> list[Task]:
+def resolve_tasks(tasks: str | Sequence[str], policy: str | MLPPolicyFamily | None) -> tuple[Family, list[Task]]:
+    """The family the policies belong to and its compiled ``tasks``: the policy family's, else the
+    catalogue family of the first task."""
     ids = [tasks] if isinstance(tasks, str) else list(tasks)
     if not ids:
         raise ValueError("no tasks given")
-    compiled = []
-    for t in ids:
+    if isinstance(policy, MLPPolicyFamily):
+        family = policy.spec
+    else:
         try:
-            compiled.append(Task.from_id(t))
+            family = load_family(find_task(ids[0]).family)
         except ValueError:
+            t = ids[0]
             if isinstance(t, str) and t in gym.registry and not names_task(t):
                 raise ValueError(f"{t!r} is a Gymnasium env outside the catalogue: pass its policy family as "
                                  "policy= (a decoder's .family, or policy_family(profile_env(id)[0], size))") from None
             raise
-    families = {t.spec.family for t in compiled}
-    if len(families) > 1:
-        raise ValueError(f"tasks of one family only, got {sorted(families)}: evaluate each family separately")
-    return compiled
+    return family, [Task.of(spec) for spec in family.find_tasks(ids)]
 
 
-def _resolve_policy(family: str, num_params: int, policy: str | MLPPolicyFamily | None) -> MLPPolicyFamily:
+def resolve_policy(family: Family, num_params: int, policy: str | MLPPolicyFamily | None) -> MLPPolicyFamily:
+    """The policy family of ``(N, num_params)`` policies of ``family``: ``policy`` itself, the size it
+    names, or the size with ``num_params`` parameters."""
     if isinstance(policy, MLPPolicyFamily):
-        if policy.family != family:
-            raise ValueError(f"policy family {policy!r} is for {policy.family}, the tasks are {family}")
         return policy
     if policy is not None:
         return policy_family(family, policy)
-    sizes = {name: policy_family(family, name) for name in load_family(family).policy_sizes}
+    sizes = {name: policy_family(family, name) for name in family.policy_sizes}
     matches = [f for f in sizes.values() if f.num_params == num_params]
     if not matches:
         known = ", ".join(f"{n}={f.num_params}" for n, f in sizes.items())
-        raise ValueError(f"policies have {num_params} parameters; {family} policy sizes have {known}")
+        raise ValueError(f"policies have {num_params} parameters; {family.name} policy sizes have {known}")
     return matches[0]
 
 
@@ -138,6 +141,7 @@ def evaluate(
     progress: bool | None = None,
     device: Device = "cpu",
     vectorization: str = "sync",
+    on_observe: Callable[[np.ndarray], object] | None = None,
 ) -> Evaluation:
     """Evaluate ``policies`` on ``tasks`` for full episodes.
 
@@ -149,33 +153,28 @@ def evaluate(
             chunk by chunk).
         policy: the policy size (``"small"``, ``"medium"``, ``"large"``) or family; by default
             the size whose parameter count is ``P``. A GymFamily's policies (e.g. a decoder's
-            ``family``) run through Gymnasium's vector envs (:mod:`latent_envs.vector_rollout`),
-            ``chunk_size`` sub-envs at once.
+            ``family``) step through Gymnasium's vector envs, ``chunk_size`` sub-envs at once.
         episodes: episodes per policy.
         seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``;
             or ``(N,)`` seeds, one per policy: its episode ``j`` starts at ``seed[i] + j``.
         threads: threads at most, for the simulation and the policy forward (default: the CPUs
             this process may use, at most ``torch.get_num_threads()``); small chunks use fewer.
-        chunk_size: episodes simulated at once (default: fit in memory and cache).
+        chunk_size: episodes simulated at once (default: the family's, within memory and cache).
         progress: show a progress bar (default: when writing to a terminal).
         device: where the policy forward runs (``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"``,
             see :mod:`latent_envs.device`); the physics stays on the CPU.
         vectorization: for a GymFamily, ``"sync"`` or ``"async"`` sub-envs (Gymnasium's).
+        on_observe: called with the ``(n, S)`` observations of the running episodes before each step.
 
     Returns:
         An :class:`Evaluation` with ``(N, episodes)`` returns and lengths per task.
     """
-    if isinstance(policy, MLPPolicyFamily) and isinstance(policy.spec, GymFamily):
-        return _evaluate_gym(tasks, policies, policy, episodes, seed, chunk_size, progress, resolve_device(device),
-                             vectorization)
-    compiled = _resolve_tasks(tasks)
-    family = compiled[0].spec.family
-    spec = load_family(family)
+    family, compiled = resolve_tasks(tasks, policy)
     device = resolve_device(device)
     if not hasattr(policies, "shape") or len(policies.shape) != 2:
         shape = getattr(policies, "shape", None)
         raise ValueError(f"policies must be an (N, P) array, got {type(policies).__name__} of shape {shape}")
-    policy_fam = _resolve_policy(family, int(policies.shape[1]), policy)
+    policy_fam = resolve_policy(family, int(policies.shape[1]), policy)
     n_policies = int(policies.shape[0])
     if n_policies == 0:
         raise ValueError("no policies to evaluate (N = 0)")
@@ -188,55 +187,22 @@ def evaluate(
     total = n_policies * episodes
 
     limit = max(1, _CHUNK_BYTES // (4 * policy_fam.num_params))
-    capacity = max(1, min(chunk_size or spec.engine_chunk, limit, total))
+    capacity = max(1, min(chunk_size or family.default_chunk(vectorization), limit, total))
     sim_threads, torch_threads = _thread_counts(threads, capacity, policy_fam.num_params)
     source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
     returns = {t.spec.id: np.zeros(total) for t in compiled}
     lengths = {t.spec.id: np.zeros(total, dtype=np.int64) for t in compiled}
-    with tqdm(
-        total=total,
-        unit="episode",
-        desc=f"evaluate {family}",
-        leave=False,
-        disable=(not progress) if progress is not None else None,
-    ) as bar:
-        sim = make_simulator(family, capacity, sim_threads)
-        with _torch_threads(sim.torch_threads or torch_threads):
-            _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, spec.max_episode_steps, returns, lengths,
-                 bar.update, device)
+    bar = tqdm(total=total, unit="episode", desc=f"evaluate {family.name}", leave=False,
+               disable=(not progress) if progress is not None else None)
+    with bar, contextlib.closing(family.simulator(capacity, sim_threads, vectorization)) as sim, \
+            _torch_threads(sim.torch_threads or torch_threads):
+        _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, family.max_episode_steps, returns, lengths,
+             bar.update, device, on_observe)
     shape = (n_policies, episodes)
     return Evaluation(
         tasks=tuple(t.spec.id for t in compiled),
-        returns=_ByTask({t: r.reshape(shape) for t, r in returns.items()}),
-        lengths=_ByTask({t: n.reshape(shape) for t, n in lengths.items()}),
-        seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
-        episodes=episodes,
-    )
-
-
-def _evaluate_gym(tasks: str | Sequence[str], policies: np.ndarray | torch.Tensor, policy: MLPPolicyFamily,
-                  episodes: int, seed: int | Sequence[int] | np.ndarray, num_envs: int | None, progress: bool | None,
-                  device: torch.device, vectorization: str) -> Evaluation:
-    """:func:`evaluate` of a GymFamily's policies on its env, through its vector envs."""
-    env_id = policy.spec.env_id
-    ids = [tasks] if isinstance(tasks, str) else list(tasks)
-    if ids != [env_id]:
-        raise ValueError(f"{policy!r} has one task, its env {env_id!r}; got tasks {ids}")
-    if not hasattr(policies, "shape") or len(policies.shape) != 2 or policies.shape[0] == 0:
-        raise ValueError(f"policies must be an (N, P) array with N >= 1, got shape {getattr(policies, 'shape', None)}")
-    check_integer("episodes", episodes)
-    if num_envs is not None:
-        check_integer("chunk_size", num_envs)
-    n = int(policies.shape[0])
-    starts = episode_seeds(seed, n, episodes)
-    policy.check(policies)
-    source = policies.detach().cpu().numpy() if isinstance(policies, torch.Tensor) else policies
-    returns, lengths = rollout(policy.spec, policy, source, starts.ravel(), np.arange(n * episodes) // episodes,
-                               num_envs=num_envs, vectorization=vectorization, device=device, progress=progress)
-    return Evaluation(
-        tasks=(env_id,),
-        returns={env_id: returns.reshape(n, episodes)},
-        lengths={env_id: lengths.reshape(n, episodes)},
+        returns={t: r.reshape(shape) for t, r in returns.items()},
+        lengths={t: n.reshape(shape) for t, n in lengths.items()},
         seed=starts[:, 0].copy() if np.ndim(seed) else int(seed),
         episodes=episodes,
     )
@@ -301,6 +267,7 @@ def _run(
     out_lengths: dict[str, np.ndarray],
     on_done: Callable[[int], object],
     device: torch.device,
+    on_observe: Callable[[np.ndarray], object] | None = None,
 ) -> None:
     """Run every episode through the simulator's slots, scoring all ``tasks`` at once.
 
@@ -348,6 +315,8 @@ def _run(
             sel: np.ndarray | slice = slice(None) if active.size == capacity else active
             row: np.ndarray | slice = slice(None) if pos is active and active.size == capacity else pos
             obs[row] = sim.observe(sel)
+            if on_observe is not None:
+                on_observe(obs[row].copy())
             x = torch.from_numpy(obs).to(device, non_blocking=True).unsqueeze(1)
             actions = family.forward(layers, x)[:, 0].cpu().numpy()
             finite = np.isfinite(obs[row]).all(axis=1) & np.isfinite(actions[row]).all(axis=1)

@@ -34,18 +34,23 @@ import functools
 import importlib
 import io
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
 from ._checks import check_integer, check_number
+from .catalogue import TaskSpec
+from .envs.base import Simulator, Slots
 from .optim.settings import SearchSettings
+from .rewards import Features
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
@@ -139,6 +144,15 @@ def adapt(env: gym.Env) -> gym.Env:
     if not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
         env = _RescaleAction(env, np.full(act.shape, -1, act.dtype), np.full(act.shape, 1, act.dtype))
     return env
+
+
+#: sub-envs of a rollout by default ("sync"); "async" starts one worker process per sub-env
+NUM_ENVS: Mapping[str, int] = MappingProxyType({"sync": 64, "async": 2})
+
+
+def own_reward(features: Features, terminated: np.ndarray) -> np.ndarray:
+    """The reward of an env's own task: the env's."""
+    return features["reward"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,6 +251,43 @@ class GymFamily:
             raise ValueError(f"the env has observation shape {obs} and action shape {act.shape}; the decoder's "
                              f"policies are for {self.observation_dim} observations -> {self.action_dim} actions")
 
+    def wrap_env(self, env: gym.Env) -> gym.Env:
+        """``env`` as the policies see it (:func:`adapt`), checked to be this family's env."""
+        env = adapt(env)
+        self.check_env(env)
+        return env
+
+    # -- rollouts -------------------------------------------------------------------------------------
+    def find_tasks(self, ids: Sequence[str]) -> list[TaskSpec]:
+        """Its one task, the env's own reward, if ``ids`` name it; a ValueError otherwise."""
+        if list(ids) != [self.env_id]:
+            raise ValueError(f"{self.env_id} has one task, its env {self.env_id!r}; got tasks {list(ids)}")
+        return [self.task]
+
+    @functools.cached_property
+    def task(self) -> TaskSpec:
+        """Its one task: the env's own reward until the env ends its episode."""
+        return TaskSpec(id=self.env_id, family=self.env_id, description=f"{self.env_id}'s own reward",
+                        reward=own_reward, terminates_when="ended")
+
+    def probe_states(self) -> np.ndarray:
+        """A ValueError: an env outside the catalogue has the probe states :func:`~latent_envs.probes.profile_env`
+        measured (a run folder's ``probes.npy``), which are passed as ``states``."""
+        raise ValueError(f"{self.env_id} is outside the catalogue: pass the probe states profile_env measured "
+                         "(states=)")
+
+    def default_chunk(self, vectorization: str = "sync") -> int:
+        """Sub-envs stepped together by default: :data:`NUM_ENVS` of the vectorization."""
+        if vectorization not in NUM_ENVS:
+            raise ValueError(f"vectorization must be one of {', '.join(NUM_ENVS)}, got {vectorization!r}")
+        return NUM_ENVS[vectorization]
+
+    def simulator(self, capacity: int, threads: int = 1, vectorization: str = "sync") -> VectorEnvSimulator:
+        """``capacity`` sub-envs of Gymnasium's vector env as the engine's episode slots (``threads``:
+        unused, each sub-env steps on its own)."""
+        self.default_chunk(vectorization)  # a ValueError for an unknown vectorization
+        return VectorEnvSimulator(self, capacity, vectorization)
+
     # -- storage -------------------------------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:
         return {
@@ -275,6 +326,58 @@ class GymFamily:
 
     def __hash__(self) -> int:
         return hash(self._key())
+
+
+class VectorEnvSimulator(Simulator):
+    """``capacity`` sub-envs of ``gym.make_vec`` (``"sync"``, or ``"async"`` worker processes), autoreset
+    disabled, as the engine's episode slots: slot ``k`` starts an episode with ``reset(seed=...)`` of its
+    sub-env, and its features are the env's ``reward`` and whether the env ``ended`` the episode
+    (terminated or truncated). Gymnasium steps every sub-env at once: a slot without an episode
+    restarts unseeded when its episode ends and steps on, ignored."""
+
+    def __init__(self, family: GymFamily, capacity: int, vectorization: str = "sync"):
+        self.family, self.capacity = family.env_id, capacity
+        self.torch_threads = torch.get_num_threads()  # the policy forward's, as set
+        self._envs = gym.make_vec(family.gym_id(), num_envs=capacity, vectorization_mode=vectorization,
+                                  wrappers=[adapt],
+                                  vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED, "copy": False})
+        self._obs = np.zeros((capacity, family.observation_dim))
+        self._actions = np.zeros((capacity, family.action_dim), dtype=np.float32)
+        self._ended = np.zeros(capacity, dtype=bool)  # sub-envs to reset before they step again
+        self._first = True
+
+    def start(self, slots: Slots, seeds: np.ndarray) -> None:
+        mask = np.zeros(self.capacity, dtype=bool)
+        mask[slots] = True
+        reset_seeds: list[int | None] = [None] * self.capacity
+        for slot, seed in zip(np.arange(self.capacity)[slots], seeds, strict=True):
+            reset_seeds[slot] = int(seed)
+        if self._first:  # every sub-env starts here
+            self._obs[:], _ = self._envs.reset(seed=reset_seeds)
+            self._first = False
+        else:
+            self._reset(reset_seeds, mask | self._ended)
+
+    def observe(self, slots: Slots) -> np.ndarray:
+        return self._obs[slots]
+
+    def step(self, slots: Slots, actions: np.ndarray) -> Features:
+        if self._ended.any():  # slots left without an episode restart, unseeded
+            self._reset([None] * self.capacity, self._ended)
+        self._actions[slots] = actions
+        obs, reward, terminated, truncated, _ = self._envs.step(self._actions)
+        self._obs[:] = obs
+        ended = terminated | truncated
+        self._ended = ended.copy()
+        return {"reward": np.asarray(reward, dtype=np.float64)[slots], "ended": ended[slots]}
+
+    def _reset(self, seeds: list[int | None], mask: np.ndarray) -> None:
+        obs, _ = self._envs.reset(seed=seeds, options={"reset_mask": mask})
+        self._obs[mask] = obs[mask]
+        self._ended &= ~mask
+
+    def close(self) -> None:
+        self._envs.close()
 
 
 def _hidden_sizes(env_id: str, size: str, hidden: Any) -> tuple[int, ...]:

@@ -84,12 +84,12 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers import TimeLimit
 
 from ._checks import check_integer
-from .catalogue import find_task, load_family
+from .catalogue import find_task, load_family, names_task
 from .decoder import Decoder, list_pretrained, load_decoder
 from .device import Device, resolve_device
 from .engine import Evaluation, evaluate
 from .envs import Task
-from .gym_family import GymFamily, adapt, import_env_module
+from .gym_family import import_env_module, registered_id
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -119,11 +119,6 @@ def _has_time_limit(env: gym.Env) -> bool:
             return True
         env = env.env
     return False
-
-
-def _gym_family(decoder: Decoder) -> GymFamily | None:
-    spec = decoder.family.spec
-    return spec if isinstance(spec, GymFamily) else None
 
 
 def _next_seed(pending: int | None, rng: np.random.Generator, episodes: int, peek: bool = False) -> int:
@@ -162,7 +157,7 @@ class _LatentProblem:
         #: the ids one batched rollout of :meth:`evaluate` scores (None: the env is no catalogue task,
         #: nor the env of a decoder made for any env, so only a loop over it can score a code)
         self.task_ids: list[str] | None = [t.spec.id for t in self.tasks] or (
-            [env_name] if isinstance(decoder.family.spec, GymFamily) else None)
+            [env_name] if env_name in decoder.family.spec.task_ids else None)
         self.low, self.high = (b.astype(np.float32) for b in self.decoder.latent_box())
         k = self.decoder.latent_dim
         self.action_space = (spaces.Box(-1.0, 1.0, (k,), dtype=np.float32) if self.normalize_action
@@ -238,11 +233,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         elif render_mode and env.render_mode != "rgb_array":
             raise ValueError(f"to render, the task env must be made with render_mode='rgb_array', not "
                              f"{env.render_mode!r}")
-        family = _gym_family(loaded)
-        if family is not None:  # the policies see the env through the family's adapter
-            env = adapt(env)
-            family.check_env(env)
-        self.env = env
+        self.env = loaded.family.spec.wrap_env(env)  # as the policies see it
         task = getattr(self.env.unwrapped, "task", None)
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
                                        normalize_action, self.env.observation_space, self.env.action_space,
@@ -376,18 +367,16 @@ class LatentVectorEnv(VectorEnv):
             raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
         self.device = resolve_device(device)  #: where codes are decoded and the policy forward runs
         loaded, bundled = _decoder(decoder)
-        family = _gym_family(loaded)
-        if family is None:
-            env_id = find_task(env).env_id
-            task: Task | None = Task.from_id(env_id)
-            single = gym.make(env_id)  # for its spaces
-        else:
-            env_id, task = import_env_module(env), None  # the caller's own id may name its module
-            if env_id != family.env_id:
-                raise ValueError(f"the env is {env}; the decoder's policies are for {family.env_id}")
-            single = family.make_env()
-        self._problem = _LatentProblem(task, loaded, bundled, episodes, normalize_action, single.observation_space,
-                                       single.action_space, env_id)
+        # a task, or any Gymnasium env (the caller's own id may name its module)
+        env_id = find_task(env).env_id if names_task(env) else registered_id(import_env_module(env))
+        single = loaded.family.spec.wrap_env(gym.make(env_id))  # for its spaces; a ValueError if not the decoder's
+        task = getattr(single.unwrapped, "task", None)
+        self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
+                                       normalize_action, single.observation_space, single.action_space, env_id)
+        if self._problem.task_ids is None:
+            single.close()
+            raise ValueError(f"{env} is neither a task nor the env of decoder {loaded!r}: only a loop over the env "
+                             "scores codes (LatentActionEnv of a made env)")
         self.metadata = {**self.metadata, "render_fps": single.metadata.get("render_fps", 30)}
         single.close()
         self.render_mode = render_mode

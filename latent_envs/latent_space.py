@@ -23,7 +23,6 @@ from .dataset import PolicyDataset
 from .decoder import DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
 from .engine import evaluate
-from .policies import family_spec
 
 GRID_POINTS = {1: 100, 2: 50, 3: 17}
 RANDOM_CODES = 10_000
@@ -93,7 +92,7 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
     runs (see :func:`latent_envs.evaluate`).
     """
     device = resolve_device(device)
-    tasks = list(family_spec(dataset.family).task_ids)
+    tasks = list(dataset.family.task_ids)
     path = Path(cache) if cache is not None else None
     if path is not None and path.exists():
         try:
@@ -127,10 +126,10 @@ def evaluate_latent(decoder: Decoder, dataset: PolicyDataset, box: str = DEFAULT
     :mod:`latent_envs.device`)."""
     device = resolve_device(device)
     if dataset.policy_family is not decoder.family:  # one cached object per family and size
-        ours, theirs = f"{dataset.family_name}-{dataset.size}", f"{decoder.card['family']}-{decoder.card['size']}"
+        ours, theirs = f"{dataset.family.name}-{dataset.size}", f"{decoder.card['family']}-{decoder.card['size']}"
         same = " (the same id, another env profile: standardisation box, time limit or settings)" * (ours == theirs)
         raise ValueError(f"dataset of {ours} policies, decoder of {theirs}{same}: pass the decoder's own dataset")
-    tasks = list(family_spec(dataset.family).task_ids)
+    tasks = list(dataset.family.task_ids)
     codes = latent_grid(decoder, box, seed)
     latent = evaluate(tasks, decoder.decode(codes, device), policy=decoder.family, seed=seed, progress=progress,
                       device=device)

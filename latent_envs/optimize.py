@@ -43,14 +43,14 @@ from tqdm.auto import tqdm
 
 from ._checks import check_integer
 from ._io import atomic_write, run_lock, safe_name, writable_folder
-from .catalogue import find_task, parse_task_id
+from .catalogue import find_task, names_task, parse_task_id
 from .decoder import load_decoder
 from .device import Device, resolve_device
 from .envs import LATENT_ID
-from .gym_family import GymFamily, import_env_module
+from .gym_family import import_env_module
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PGPE
-from .optim.settings import ALGOS, STARTED, SearchSettings, SettingsName, search_settings
+from .optim.settings import ALGOS, STARTED, SearchSettings, SearchSource, SettingsName, search_settings
 from .policies import MLPPolicyFamily
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
@@ -136,24 +136,26 @@ def optimize(
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
     device = resolve_device(device)
     loaded = load_decoder(decoder) if decoder is not None else None
-    gym_family = loaded.family.spec if loaded is not None and isinstance(loaded.family.spec, GymFamily) else None
-    if gym_family is None:
+    task: SearchSource
+    if loaded is None or names_task(env_id):  # a task, through its latent twin
         latent_id, task_id = _latent_id(env_id)
         task = find_task(task_id)
         kwargs = {} if decoder is None else {"decoder": decoder}
         threshold = success_threshold(task_id)
-
-        def make_env() -> gym.Env:
-            return gym.make(find_task(task_id).env_id, render_mode="rgb_array")
-    else:  # any Gymnasium env, through the generic latent env
-        if import_env_module(env_id) != gym_family.env_id:
-            raise ValueError(f"decoder {loaded!r} is for {gym_family.env_id}, not {env_id}")
-        latent_id, task_id, task = LATENT_ID, gym_family.env_id, gym_family
+        env_name = task.env_id
+    else:  # any Gymnasium env, through the generic latent env on the decoder made for it
+        family = loaded.family.spec
+        task_id = import_env_module(env_id)
+        if task_id not in family.task_ids:
+            raise ValueError(f"decoder {loaded!r} is for {family.name}, not {env_id}")
+        latent_id, task = LATENT_ID, family  # the family holds its env's search settings
         kwargs = {"env": task_id, "decoder": loaded}
-        threshold = gym.spec(gym_family.gym_id()).reward_threshold
+        threshold = gym.spec(task_id).reward_threshold
+        env_name = task_id
 
-        def make_env() -> gym.Env:
-            return gym_family.make_env(render_mode="rgb_array")
+    def make_env() -> gym.Env:
+        return loaded.family.spec.wrap_env(gym.make(env_name, render_mode="rgb_array")) if loaded else gym.make(
+            env_name, render_mode="rgb_array")
     settings = _settings(settings, task, algo, generations, warm_start)
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
@@ -209,7 +211,7 @@ def optimize(
         final = score(solution, final_episodes, EVAL_SEED)
         space = envs.single_action_space
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
-        result = OptimizeResult(latent_id if gym_family is None else task_id, algo, name, seed,
+        result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed,
                                 envs.latent_code(action), action, final, used, curve, out, settings)
         params = dec.decode(result.latent_code, device)
         _save(result, params, time.perf_counter() - start, task_id, threshold)

@@ -25,8 +25,7 @@ import torch
 
 from ._checks import MAX_SEED, check_integer, check_memory
 from ._io import read_rows
-from .catalogue import FamilySpec, load_family
-from .gym_family import GymFamily
+from .family import Family, resolve_family
 
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
 
@@ -36,7 +35,7 @@ class MLPPolicyFamily:
 
     Args:
         family: a catalogue family, e.g. ``"mountaincar"`` (see :data:`latent_envs.FAMILY_NAMES`),
-            or a :class:`~latent_envs.gym_family.GymFamily` (any Gymnasium env).
+            or a :class:`~latent_envs.family.Family` (e.g. any Gymnasium env's ``GymFamily``).
         size: a size name of the family (``"small"``, ``"medium"``, ``"large"``).
 
     Example::
@@ -47,11 +46,11 @@ class MLPPolicyFamily:
         torch.Size([8, 5, 1])
     """
 
-    def __init__(self, family: str | GymFamily, size: str):
-        spec = family_spec(family)
+    def __init__(self, family: str | Family, size: str):
+        spec = resolve_family(family)
         if size not in spec.policy_sizes:
             raise ValueError(f"unknown policy size {size!r} for {spec.name}; known: {', '.join(spec.policy_sizes)}")
-        self.spec = spec  #: the family's definition: a catalogue FamilySpec or a GymFamily
+        self.spec: Family = spec  #: the family's definition
         self.family: str = spec.name  #: its name: a catalogue family, or a Gymnasium id
         self.size = size
         self.hidden = spec.policy_sizes[size]
@@ -246,20 +245,15 @@ class _MLPActions(torch.autograd.Function):
         return None, grad, dx
 
 
-def family_spec(family: str | FamilySpec | GymFamily) -> FamilySpec | GymFamily:
-    """The definition of ``family``: a catalogue name's :class:`FamilySpec`, or the object itself."""
-    return load_family(family) if isinstance(family, str) else family
-
-
-def policy_family(family: str | GymFamily, size: str = "medium") -> MLPPolicyFamily:
+def policy_family(family: str | Family, size: str = "medium") -> MLPPolicyFamily:
     """The (cached) :class:`MLPPolicyFamily` of ``family`` (a catalogue name or a
-    :class:`~latent_envs.gym_family.GymFamily`) and ``size``."""
-    return _policy_family(family, size)
+    :class:`~latent_envs.family.Family`) and ``size``."""
+    return _policy_family(resolve_family(family), size)
 
 
 _CHECK_BYTES = 16 * 2**20
 
 
 @functools.cache
-def _policy_family(family: str | GymFamily, size: str) -> MLPPolicyFamily:
+def _policy_family(family: Family, size: str) -> MLPPolicyFamily:
     return MLPPolicyFamily(family, size)

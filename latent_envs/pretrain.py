@@ -29,6 +29,7 @@ from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpo
 from .dataset import PolicyDataset, check_recipe, generate_dataset
 from .decoder import CARD, DEFAULT_BOX, Decoder
 from .device import Device, resolve_device
+from .family import Family
 from .gym_family import POLICY_SIZES, GymFamily, import_env_module, split_env_id
 from .policies import policy_family
 from .probes import profile_env
@@ -40,7 +41,7 @@ ENV_FILE, PROBES_FILE = "env.json", "probes.npy"
 
 
 def pretrain(
-    family: str | None = None,
+    family: str | Family | None = None,
     size: str = "medium",
     n: int = 10_000,
     latent_dim: int = 2,
@@ -85,7 +86,7 @@ def pretrain(
     if config.epochs < 1:
         raise ValueError(f"pretrain needs at least 1 epoch, got {config.epochs}")
     if family is not None:
-        policy_family(family, size)  # a ValueError for an unknown family or size
+        family = policy_family(family, size).spec  # resolved once; a ValueError for an unknown family or size
     elif size not in POLICY_SIZES:
         raise ValueError(f"unknown policy size {size!r}; known: {', '.join(POLICY_SIZES)}")
     check_recipe(n, keep, k)
@@ -156,7 +157,7 @@ def env_profile(out: Path, env_id: str, size: str, seed: int, progress: bool | N
     return family, states
 
 
-def _dataset(path: Path, family: str | GymFamily, size: str, n: int, seed: int, keep: float, k: int,
+def _dataset(path: Path, family: Family, size: str, n: int, seed: int, keep: float, k: int,
              progress: bool | None, states: np.ndarray | None, device: torch.device) -> PolicyDataset:
     """The dataset recipe at ``path``, checked to be the one asked, or generated and saved there."""
     if path.exists():
@@ -165,7 +166,7 @@ def _dataset(path: Path, family: str | GymFamily, size: str, n: int, seed: int, 
         found = (dataset.family, dataset.size, dataset.seed, dataset.n, dataset.keep, dataset.k)
         if found != wanted:
             def show(recipe: tuple) -> tuple:
-                return (getattr(recipe[0], "name", recipe[0]), *recipe[1:])
+                return (recipe[0].name, *recipe[1:])
 
             raise ValueError(f"{path} holds a dataset {show(found)}, not {show(wanted)}; use another --out")
         return dataset
@@ -187,8 +188,8 @@ def _decoder(result: TrainResult, dataset: PolicyDataset, state: dict[str, torch
     history = result.history
     epoch = min(range(len(history)), key=lambda i: history[i]["holdout"]) if best else len(history) - 1
     card = {
-        "family": dataset.family_name,
-        **({"env": dataset.family.to_json()} if isinstance(dataset.family, GymFamily) else {}),
+        "family": dataset.family.name,
+        **({"env": form} if (form := dataset.family.to_json()) != dataset.family.name else {}),
         "size": dataset.size,
         "dataset": {"seed": dataset.seed, "n": dataset.n, "keep": dataset.keep, "k": dataset.k, "kept": len(dataset)},
         "training": asdict(result.config),

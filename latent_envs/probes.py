@@ -11,18 +11,17 @@ policies is computed from their actions on these states.
 
 from __future__ import annotations
 
-import functools
-
 import gymnasium as gym
 import numpy as np
 import torch
 
 from ._checks import MAX_SEED, check_integer
-from .catalogue import NAMESPACE, load_family
+from .catalogue import NAMESPACE
 from .device import Device, resolve_device
+from .engine import evaluate
+from .family import Family, resolve_family
 from .gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
 from .policies import MLPPolicyFamily, policy_family
-from .vector_rollout import rollout
 
 PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
 PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
@@ -30,21 +29,11 @@ PROBES = 3000  #: probe states, at most (all visited states if fewer)
 _MIN_STD = 1e-3
 
 
-@functools.cache
-def probe_states(family: str) -> np.ndarray:
-    """``(M, S)`` float32 probe states of ``family``, laid out as its catalogue's ``probes`` say
-    (read-only; cached)."""
-    spec = load_family(family)
-    low, high, probes = spec.observation_low, spec.observation_high, spec.probes
-    if probes.kind == "grid":
-        side = int(np.ceil(np.sqrt(probes.count)))
-        axes = [np.linspace(lo, hi, side) for lo, hi in zip(low, high, strict=True)]
-        states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(low))
-    else:
-        states = np.random.default_rng(probes.seed).uniform(low, high, size=(probes.count, len(low)))
-    states = states.astype(np.float32)
-    states.setflags(write=False)
-    return states
+def probe_states(family: str | Family) -> np.ndarray:
+    """``(M, S)`` float32 probe states of a catalogue ``family``, laid out as its catalogue's
+    ``probes`` say (read-only; cached); a family outside the catalogue has those
+    :func:`profile_env` measured."""
+    return resolve_family(family).probe_states()
 
 
 def action_signatures(
@@ -97,8 +86,8 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
     family = GymFamily(plain, low, high, action.low, action.high, int(limit), module=module)
     policies = policy_family(family, size)
     visits: list[np.ndarray] = []
-    rollout(family, policies, policies.init(seed, range(PROBE_POLICIES)), np.arange(PROBE_POLICIES) + seed,
-            on_observe=visits.append, progress=progress)
+    evaluate(family.env_id, policies.init(seed, range(PROBE_POLICIES)), policy=policies, seed=seed,
+             on_observe=visits.append, progress=progress)
     states = np.concatenate(visits)
     if len(states) > PROBES:
         states = states[np.sort(np.random.default_rng(seed).choice(len(states), PROBES, replace=False))]

@@ -16,7 +16,6 @@ from latent_envs import LatentActionEnv, LatentVectorEnv
 from latent_envs.cli import main
 from latent_envs.gym_family import GymFamily, adapt
 from latent_envs.probes import PROBES, profile_env
-from latent_envs.vector_rollout import rollout
 
 
 class DictReach(gym.Env):
@@ -113,10 +112,10 @@ def test_async_workers_give_the_sync_returns():
     family, _ = profile_env("InvertedPendulum-v5", size="small", seed=0)
     policy = latent_envs.policy_family(family, "small")
     params = policy.init(0, range(6))
-    sync = rollout(family, policy, params, np.arange(6))
-    asynchronous = rollout(family, policy, params, np.arange(6), vectorization="async", num_envs=2)
-    np.testing.assert_array_equal(sync[0], asynchronous[0])
-    np.testing.assert_array_equal(sync[1], asynchronous[1])
+    sync = latent_envs.evaluate(family.env_id, params, policy=policy)
+    asynchronous = latent_envs.evaluate(family.env_id, params, policy=policy, vectorization="async", chunk_size=2)
+    np.testing.assert_array_equal(sync.returns[family.env_id], asynchronous.returns[family.env_id])
+    np.testing.assert_array_equal(sync.lengths[family.env_id], asynchronous.lengths[family.env_id])
 
 
 def test_envs_the_method_cannot_drive_are_refused_naming_the_reason():

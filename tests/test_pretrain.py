@@ -25,7 +25,7 @@ from latent_envs.autoencoder import (
     loss_chunk,
     train_autoencoder,
 )
-from latent_envs.catalogue import load_family
+from latent_envs.catalogue import _probe_states, load_family
 from latent_envs.cli import main
 from latent_envs.dataset import PolicyDataset, generate_dataset
 from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
@@ -141,7 +141,7 @@ def test_mujoco_probes_are_seeded_uniform_samples_in_the_box(family):
     assert not states.flags.writeable
     assert (states >= low).all() and (states <= high).all()
     # identical when computed afresh (not only the cached object): the catalogue's seeded draws
-    np.testing.assert_array_equal(probe_states.__wrapped__(family), states)
+    np.testing.assert_array_equal(_probe_states.__wrapped__(family), states)
     probes = catalogue_json(family)["probes"]
     draws = np.random.default_rng(probes["seed"]).uniform(bounds["low"], bounds["high"], (probes["count"], len(low)))
     np.testing.assert_array_equal(draws.astype(np.float32), states)
@@ -213,7 +213,7 @@ def test_knn_works_with_fewer_points_than_the_rank():
 # -- 3. datasets ----------------------------------------------------------------------------------
 def test_generate_dataset_keeps_the_most_novel(small_dataset):
     ds = small_dataset
-    assert (ds.family, ds.size, ds.seed, ds.n, ds.keep, ds.k) == ("mountaincar", "small", 0, 300, 0.9, 15)
+    assert (ds.family.name, ds.size, ds.seed, ds.n, ds.keep, ds.k) == ("mountaincar", "small", 0, 300, 0.9, 15)
     assert len(ds) == round(0.9 * 300) and ds.novelty.shape == (300,)
     assert ds.indices.dtype == np.int64 and np.all(np.diff(ds.indices) > 0)
     top = np.sort(np.argsort(-ds.novelty, kind="stable")[: len(ds)])

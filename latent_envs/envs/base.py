@@ -89,3 +89,6 @@ class Simulator(ABC):
     @abstractmethod
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
         """Apply ``(len(slots), A)`` actions; return the step's features of those slots."""
+
+    def close(self) -> None:  # noqa: B027 - most simulators hold nothing to release
+        """Release what it holds (worker processes, sub-envs)."""
