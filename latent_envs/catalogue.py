@@ -135,7 +135,7 @@ class FamilySpec:
         if len(families) > 1:
             raise ValueError(f"tasks of one family only, got {families}: evaluate each family separately")
         if families != [self.name]:
-            raise ValueError(f"the policy family is for {self.name}, the tasks are {families[0]}'s")
+            raise ValueError(f"the policy family is for {self.name}; the tasks {', '.join(ids)} are {families[0]}'s")
         return specs
 
     def probe_states(self) -> np.ndarray:
@@ -152,6 +152,10 @@ class FamilySpec:
         most ``threads`` threads: the ``simulator`` of its module (:class:`latent_envs.envs.FamilyModule`)."""
         _check_vectorization(self.name, vectorization)
         return importlib.import_module(self.module).simulator(capacity, threads)
+
+    def make_env(self, env_id: str, **kwargs: Any) -> gym.Env:
+        """``gym.make`` of its task ``env_id`` (``"HopperJump-v0"`` or ``"latent_envs/HopperJump-v0"``)."""
+        return gym.make(self.find_tasks([env_id])[0].env_id, **kwargs)
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` as it is: its policies see its task envs' observations and act in their ``[-1, 1]``

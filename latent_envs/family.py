@@ -53,6 +53,9 @@ class Family(Protocol):
     def simulator(self, capacity: int, threads: int = 1, vectorization: str = "sync") -> Simulator:
         """``capacity`` episode slots stepped together (:class:`~latent_envs.envs.Simulator`)."""
 
+    def make_env(self, env_id: str, **kwargs: Any) -> gym.Env:
+        """``gym.make`` of its task ``env_id``, as its policies see it; a ValueError for another env."""
+
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` as its policies see it (checked to be its env where that is known)."""
 

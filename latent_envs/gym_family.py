@@ -237,8 +237,9 @@ class GymFamily:
                              "episodes might never end")
         return env_id
 
-    def make_env(self, **kwargs: Any) -> gym.Env:
-        """``gym.make(env_id, **kwargs)``, :func:`adapt`-ed."""
+    def make_env(self, env_id: str | None = None, **kwargs: Any) -> gym.Env:
+        """``gym.make(env_id, **kwargs)`` of its env, :func:`adapt`-ed (``env_id``: its own, the default)."""
+        self.find_tasks([self.env_id if env_id is None else env_id])  # a ValueError for another env
         return adapt(gym.make(self.gym_id(), **kwargs))
 
     def check_env(self, env: gym.Env) -> None:

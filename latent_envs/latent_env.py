@@ -89,7 +89,7 @@ from .decoder import Decoder, list_pretrained, load_decoder
 from .device import Device, resolve_device
 from .engine import Evaluation, evaluate
 from .envs import Task
-from .gym_family import import_env_module, registered_id
+from .gym_family import import_env_module
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -368,8 +368,8 @@ class LatentVectorEnv(VectorEnv):
         self.device = resolve_device(device)  #: where codes are decoded and the policy forward runs
         loaded, bundled = _decoder(decoder)
         # a task, or any Gymnasium env (the caller's own id may name its module)
-        env_id = find_task(env).env_id if names_task(env) else registered_id(import_env_module(env))
-        single = loaded.family.spec.wrap_env(gym.make(env_id))  # for its spaces; a ValueError if not the decoder's
+        env_id = find_task(env).env_id if names_task(env) else import_env_module(env)
+        single = loaded.family.spec.make_env(env_id)  # for its spaces; a ValueError if not the decoder's env
         task = getattr(single.unwrapped, "task", None)
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
                                        normalize_action, single.observation_space, single.action_space, env_id)

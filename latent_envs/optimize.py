@@ -27,6 +27,7 @@ step, ``generations x popsize`` steps).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -43,7 +44,7 @@ from tqdm.auto import tqdm
 
 from ._checks import check_integer
 from ._io import atomic_write, run_lock, safe_name, writable_folder
-from .catalogue import find_task, names_task, parse_task_id
+from .catalogue import find_task, load_family, names_task, parse_task_id
 from .decoder import load_decoder
 from .device import Device, resolve_device
 from .envs import LATENT_ID
@@ -142,7 +143,6 @@ def optimize(
         task = find_task(task_id)
         kwargs = {} if decoder is None else {"decoder": decoder}
         threshold = success_threshold(task_id)
-        env_name = task.env_id
     else:  # any Gymnasium env, through the generic latent env on the decoder made for it
         family = loaded.family.spec
         task_id = import_env_module(env_id)
@@ -150,12 +150,12 @@ def optimize(
             raise ValueError(f"decoder {loaded!r} is for {family.name}, not {env_id}")
         latent_id, task = LATENT_ID, family  # the family holds its env's search settings
         kwargs = {"env": task_id, "decoder": loaded}
-        threshold = gym.spec(task_id).reward_threshold
-        env_name = task_id
+        with contextlib.closing(family.make_env(task_id)) as env:
+            threshold = env.spec.reward_threshold if env.spec is not None else None
+    spec = loaded.family.spec if loaded is not None else load_family(task.family)
 
     def make_env() -> gym.Env:
-        return loaded.family.spec.wrap_env(gym.make(env_name, render_mode="rgb_array")) if loaded else gym.make(
-            env_name, render_mode="rgb_array")
+        return spec.make_env(task_id, render_mode="rgb_array")
     settings = _settings(settings, task, algo, generations, warm_start)
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
