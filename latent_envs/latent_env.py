@@ -90,6 +90,7 @@ from .device import Device, resolve_device
 from .engine import Evaluation, evaluate
 from .envs import Task
 from .gym_family import import_env_module
+from .policies import play_episode
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -319,23 +320,18 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         returns = {t.spec.id: np.zeros(self.episodes) for t in problem.tasks}
         own = np.zeros(self.episodes)
         lengths = np.zeros(self.episodes, dtype=np.int64)
+        def step(_obs: np.ndarray, _reward: float, info: dict[str, Any]) -> None:
+            if problem.tasks:  # score the other tasks on the same step's features
+                features = {k: np.asarray(v)[None] for k, v in info.items()}
+                for task in problem.tasks:
+                    returns[task.spec.id][j] += task.score(features)[0][0]
+            self._record()
+
         for j in range(self.episodes):
             obs, _ = self.env.reset(seed=seed + j)
             if j or not self._at_start:
                 self._record()
-            done = False
-            while not done:
-                with torch.no_grad():
-                    act = net(torch.as_tensor(obs)).numpy()
-                obs, reward, terminated, truncated, info = self.env.step(act)
-                own[j] += reward
-                lengths[j] += 1
-                if problem.tasks:  # score the other tasks on the same step's features
-                    features = {k: np.asarray(v)[None] for k, v in info.items()}
-                    for task in problem.tasks:
-                        returns[task.spec.id][j] += task.score(features)[0][0]
-                done = terminated or truncated
-                self._record()
+            own[j], lengths[j] = play_episode(self.env, net.act, obs, step)
         self._at_start = False
         return own, lengths, returns
 

@@ -39,7 +39,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from ._checks import check_integer
@@ -52,7 +51,7 @@ from .gym_family import import_env_module
 from .latent_env import LatentActionEnv, LatentVectorEnv
 from .optim import PGPE
 from .optim.settings import ALGOS, STARTED, SearchSettings, SearchSource, SettingsName, search_settings
-from .policies import MLPPolicyFamily
+from .policies import MLPPolicyFamily, play_episode
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 #: the most episodes of the final and of each curve evaluation
@@ -428,13 +427,8 @@ def write_video(make_env: Callable[[], gym.Env], family: MLPPolicyFamily, params
     policy = family.to_module(params)
     try:
         obs, _ = env.reset(seed=seed)
-        frames, done = [env.render()], False
-        while not done:
-            with torch.no_grad():
-                action = policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-            obs, _, terminated, truncated, _ = env.step(action)
-            frames.append(env.render())
-            done = terminated or truncated
+        frames = [env.render()]
+        play_episode(env, policy.act, obs, lambda *_: frames.append(env.render()))
         fps = env.metadata.get("render_fps") or 30
     finally:
         env.close()

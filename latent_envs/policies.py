@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -180,6 +182,30 @@ class PolicyModule(torch.nn.Module):
         states = obs.reshape(1, -1, obs.shape[-1])
         out = self.family.actions(self.params, states)[0]
         return out[0] if single else out
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action at observation ``obs`` (numpy in, numpy out, no gradient)."""
+        with torch.no_grad():
+            return self(torch.as_tensor(obs)).numpy()
+
+
+def play_episode(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], obs: np.ndarray,
+                 on_step: Callable[[np.ndarray, float, dict[str, Any]], object] | None = None) -> tuple[float, int]:
+    """Step ``env``, just reset to observation ``obs``, with ``act(obs)`` until its episode ends
+    (terminated or truncated): ``(return, length)``. ``on_step(obs, reward, info)`` sees each step.
+
+    The one single-env loop of the package: latent envs that score by playing, videos, plots and
+    profiling go through it; the batched engine equals it episode for episode.
+    """
+    total, steps, done = 0.0, 0, False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        total += float(reward)
+        steps += 1
+        if on_step is not None:
+            on_step(obs, reward, info)
+        done = terminated or truncated
+    return total, steps
 
 
 def _propagate(layers: Layers, x: torch.Tensor, saved: list[torch.Tensor] | None = None) -> torch.Tensor:

@@ -21,7 +21,7 @@ from .device import Device, resolve_device
 from .engine import evaluate
 from .family import Family, resolve_family
 from .gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
-from .policies import MLPPolicyFamily, policy_family
+from .policies import MLPPolicyFamily, play_episode, policy_family
 
 PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
 PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from
@@ -99,12 +99,12 @@ def profile_env(env_id: str, size: str = "medium", seed: int = 0, progress: bool
 def _random_action_states(env: gym.Env, seed: int) -> np.ndarray:
     """The observations of :data:`PROFILE_EPISODES` episodes of uniformly random actions."""
     env.action_space.seed(seed)
-    states = []
+    states: list[np.ndarray] = []
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        states.append(obs)
+        return env.action_space.sample()
+
     for episode in range(PROFILE_EPISODES):
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            states.append(obs)
-            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            done = terminated or truncated
+        play_episode(env, act, env.reset(seed=seed + episode)[0])
     return np.asarray(states, dtype=np.float64)

@@ -182,7 +182,8 @@ def plot_trajectories(decoder: Any, path: str | Path, side: int = 8, seed: int =
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import torch
+
+    from ..policies import play_episode  # policies -> family -> envs.base: not at this module's import
 
     if decoder.family.family != FAMILY:
         raise ValueError(f"decoder {decoder!r} is not of the {FAMILY} family")
@@ -193,9 +194,10 @@ def plot_trajectories(decoder: Any, path: str | Path, side: int = 8, seed: int =
     codes[:, : len(axes)] = grid
     unit = (grid - grid.min(axis=0)) / np.maximum(np.ptp(grid, axis=0), 1e-12)
     colours = np.column_stack([unit[:, 0], 0.35 * np.ones(len(unit)), unit[:, -1]])
-    env = PointMazeTaskEnv()
+    spec = load_family(FAMILY)
+    env = spec.make_env(next(iter(spec.tasks)))  # no task terminates: every episode runs to the time limit
     fig, ax = plt.subplots(figsize=(5, 5))
-    maze_map = env.maze.maze.maze_map
+    maze_map = env.unwrapped.maze.maze.maze_map
     rows, cols = len(maze_map), len(maze_map[0])
     for i, row in enumerate(maze_map):
         for j, cell in enumerate(row):
@@ -203,13 +205,10 @@ def plot_trajectories(decoder: Any, path: str | Path, side: int = 8, seed: int =
                 x, y = j - cols / 2, rows / 2 - i - 1
                 ax.add_patch(plt.Rectangle((x, y), 1, 1, color="0.25"))
     for i, (params, colour) in enumerate(zip(decoder.decode(codes), colours, strict=True)):
-        net = decoder.family.to_module(params)
         obs, _ = env.reset(seed=seed + i)
         points = [obs[:2]]
-        for _ in range(load_family(FAMILY).max_episode_steps):  # no task terminates
-            with torch.no_grad():
-                obs = env.step(net(torch.as_tensor(obs)).numpy())[0]
-            points.append(obs[:2])
+        net = decoder.family.to_module(params)
+        play_episode(env, net.act, obs, lambda obs, *_, trail=points: trail.append(obs[:2]))
         xy = np.array(points)
         ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1, alpha=0.8)
         ax.plot(*xy[-1], "o", color=colour, ms=3)
