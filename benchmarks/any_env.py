@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs.gym_family import NUM_ENVS
-from latent_envs.probes import profile_env
+from latent_envs.envs.gym_family import NUM_ENVS
+from latent_envs.pretraining.probes import profile_env
 
 ENVS = ("Pendulum-v1", "InvertedPendulum-v5", "Swimmer-v5")
 

@@ -48,7 +48,7 @@ import latent_envs
 from latent_envs._io import atomic_write
 from latent_envs.distributed import connect, parse_seeds
 from latent_envs.optim import PAPER_SETTINGS, PGPE, search_settings
-from latent_envs.optimize import EVAL_SEED, optimize
+from latent_envs.optim.optimize import EVAL_SEED, optimize
 
 PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0",
                "ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0")

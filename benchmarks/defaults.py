@@ -30,9 +30,9 @@ import numpy as np
 import latent_envs
 from latent_envs._io import atomic_write
 from latent_envs.distributed import GridRun, run_grid
-from latent_envs.latent_space import latent_grid
 from latent_envs.optim import SETTINGS
-from latent_envs.optimize import EVAL_SEED
+from latent_envs.optim.optimize import EVAL_SEED
+from latent_envs.pretraining.latent_space import latent_grid
 
 TARGET = 0.9  #: normalised return a run must reach, where the decoder's best codes reach it
 SLACK = 0.05  #: elsewhere, a run must come this close to them

@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs.autoencoder import TrainConfig
-from latent_envs.pretrain import pretrain
+from latent_envs.pretraining.autoencoder import TrainConfig
+from latent_envs.pretraining.pretrain import pretrain
 
 PIPELINE_TARGET_S = 300  # the Large 10k pipeline on an H100-class GPU
 ENGINE_TARGET_X = 20  # GPU engine throughput over the 2-core CPU's

@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from latent_envs._io import atomic_write  # noqa: E402
-from latent_envs.optimize import optimize  # noqa: E402
+from latent_envs.optim.optimize import optimize  # noqa: E402
 
 SUCCESS = 90.0
 

@@ -26,12 +26,12 @@ import numpy as np
 import torch
 
 from latent_envs._io import atomic_write
-from latent_envs.autoencoder import TrainConfig
-from latent_envs.dataset import PolicyDataset
-from latent_envs.decoder import Decoder
-from latent_envs.latent_space import dataset_returns, evaluate_latent, latent_grid
-from latent_envs.pretrain import pretrain
-from latent_envs.probes import probe_states
+from latent_envs.latent.decoder import Decoder
+from latent_envs.pretraining.autoencoder import TrainConfig
+from latent_envs.pretraining.dataset import PolicyDataset
+from latent_envs.pretraining.latent_space import dataset_returns, evaluate_latent, latent_grid
+from latent_envs.pretraining.pretrain import pretrain
+from latent_envs.pretraining.probes import probe_states
 
 OUT = Path(__file__).resolve().parents[1] / "runs" / "learning_rate"
 

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 import latent_envs
-from latent_envs import engine
-from latent_envs.engine import _CHUNK_BYTES
+from latent_envs.rollout import engine
+from latent_envs.rollout.engine import _CHUNK_BYTES
 
 TASK = "MountainCarStandard-v0"
 

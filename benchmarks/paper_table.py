@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from latent_envs._io import atomic_write
-from latent_envs.autoencoder import TrainConfig
-from latent_envs.catalogue import load_family
-from latent_envs.dataset import PolicyDataset
-from latent_envs.decoder import BOXES, Decoder
-from latent_envs.latent_space import evaluate_latent, recovery
-from latent_envs.pretrain import pretrain
+from latent_envs.envs.catalogue import load_family
+from latent_envs.latent.decoder import BOXES, Decoder
+from latent_envs.pretraining.autoencoder import TrainConfig
+from latent_envs.pretraining.dataset import PolicyDataset
+from latent_envs.pretraining.latent_space import evaluate_latent, recovery
+from latent_envs.pretraining.pretrain import pretrain
 
 TASKS = ["MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0"]
 PAPER = {  # Table 1 / Table 3, Medium policies, 10k dataset: 1D, 2D, 3D

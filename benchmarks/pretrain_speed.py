@@ -21,9 +21,9 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs.novelty import knn
-from latent_envs.pretrain import pretrain
-from latent_envs.probes import action_signatures, probe_states
+from latent_envs.pretraining.novelty import knn
+from latent_envs.pretraining.pretrain import pretrain
+from latent_envs.pretraining.probes import action_signatures, probe_states
 
 
 def brute_force_seconds(signatures: np.ndarray, k: int) -> float:

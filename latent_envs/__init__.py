@@ -18,15 +18,16 @@ and its latent twin, whose action is a latent code of a bundled decoder::
 from __future__ import annotations
 
 from ._version import __version__
-from .catalogue import FAMILY_NAMES, all_tasks, find_task, load_family, register_task
-from .dataset import PolicyDataset, generate_dataset
-from .decoder import Decoder, list_pretrained, load_decoder
-from .engine import Evaluation, evaluate
 from .envs import register_tasks
-from .latent_env import LatentActionEnv, LatentVectorEnv
-from .latent_space import evaluate_latent
-from .policies import MLPPolicyFamily, policy_family
-from .pretrain import pretrain
+from .envs.catalogue import FAMILY_NAMES, all_tasks, find_task, load_family, register_task
+from .latent.decoder import Decoder, list_pretrained, load_decoder
+from .latent.latent_env import LatentActionEnv, LatentVectorEnv
+from .optim.optimize import OptimizeResult, optimize
+from .pretraining.dataset import PolicyDataset, generate_dataset
+from .pretraining.latent_space import evaluate_latent
+from .pretraining.pretrain import pretrain
+from .rollout.engine import Evaluation, evaluate
+from .rollout.policies import MLPPolicyFamily, policy_family
 
 
 def list_tasks(family: str | None = None, latent: bool = False) -> list[str]:
@@ -42,7 +43,7 @@ register_tasks()
 
 __all__ = [
     "FAMILY_NAMES", "Decoder", "Evaluation", "LatentActionEnv", "LatentVectorEnv", "MLPPolicyFamily",
-    "PolicyDataset", "evaluate", "evaluate_latent", "find_task", "generate_dataset",
-    "list_pretrained", "list_tasks", "load_decoder", "load_family", "policy_family", "pretrain",
-    "register_task", "register_tasks", "__version__",
+    "OptimizeResult", "PolicyDataset", "__version__", "evaluate", "evaluate_latent", "find_task", "generate_dataset",
+    "list_pretrained", "list_tasks", "load_decoder", "load_family", "optimize", "policy_family", "pretrain",
+    "register_task", "register_tasks",
 ]

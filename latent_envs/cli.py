@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._checks import MAX_SEED, check_integer
-from .catalogue import FAMILY_NAMES, register_task_file
+from .envs.catalogue import FAMILY_NAMES, register_task_file
 
 if TYPE_CHECKING:
     import torch
 
-    from .dataset import PolicyDataset
-    from .decoder import Decoder
+    from .latent.decoder import Decoder
+    from .pretraining.dataset import PolicyDataset
 
 
 def _check_counts(args: argparse.Namespace, **lows: int) -> None:
@@ -34,8 +34,8 @@ def _check_counts(args: argparse.Namespace, **lows: int) -> None:
 
 def _random(args: argparse.Namespace) -> int:
     from . import evaluate, list_tasks, policy_family
-    from .dataset import MAX_POLICIES
     from .device import resolve_device
+    from .pretraining.dataset import MAX_POLICIES
 
     _check_counts(args, n=1, episodes=1, seed=0)
     check_integer("--n", args.n, 1, MAX_POLICIES + 1)
@@ -68,7 +68,7 @@ def _random(args: argparse.Namespace) -> int:
 
 def _pretrain(args: argparse.Namespace) -> int:
     from .device import resolve_device
-    from .pretrain import finished_run, pretrain
+    from .pretraining.pretrain import finished_run, pretrain
 
     device = resolve_device(args.device)
     if args.family is None and args.env is None:
@@ -93,9 +93,9 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from ._io import run_lock, writable_folder
-    from .decoder import load_decoder
     from .device import resolve_device
-    from .latent_space import evaluate_latent, plot_landscapes
+    from .latent.decoder import load_decoder
+    from .pretraining.latent_space import evaluate_latent, plot_landscapes
 
     device = resolve_device(args.device)
     decoder = load_decoder(args.decoder)
@@ -135,7 +135,7 @@ def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
 def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool, device: torch.device) -> PolicyDataset:
     """The dataset recipe at ``path``; if there is none (a bundled decoder), the dataset of the
     decoder card's recipe, generated and saved there."""
-    from .dataset import PolicyDataset, generate_dataset
+    from .pretraining.dataset import PolicyDataset, generate_dataset
 
     if path.exists():
         return PolicyDataset.load(path)
@@ -149,14 +149,14 @@ def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool, device: to
 def _in_package(folder: Path) -> bool:
     from importlib import resources
 
-    from .decoder import BUNDLE
+    from .latent.decoder import BUNDLE
 
     with resources.as_file(resources.files(BUNDLE)) as root:
         return folder.resolve().is_relative_to(Path(root).resolve())
 
 
 def _optimize(args: argparse.Namespace) -> int:
-    from .optimize import float32_values, optimize
+    from .optim.optimize import float32_values, optimize
 
     result = optimize(
         args.env_id,
@@ -204,7 +204,7 @@ def _grid(args: argparse.Namespace) -> int:
 
 
 def _tasks(args: argparse.Namespace) -> int:
-    from .catalogue import all_tasks
+    from .envs.catalogue import all_tasks
 
     print(f"{'task id':<36} {'latent twin (action: a latent code)':<44} description")
     for task in all_tasks().values():
@@ -246,8 +246,8 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
 
 def build_parser() -> argparse.ArgumentParser:
     from ._version import __version__
-    from .autoencoder import TrainConfig
-    from .optimize import ALGOS, QUICK_TRIAL
+    from .optim.optimize import ALGOS, QUICK_TRIAL
+    from .pretraining.autoencoder import TrainConfig
 
     parser = argparse.ArgumentParser(
         prog="latent-envs",

@@ -3,7 +3,7 @@
 The ``device`` argument of :func:`latent_envs.evaluate`, :func:`~latent_envs.pretrain` (the
 dataset's action signatures and the autoencoder's training), :meth:`~latent_envs.Decoder.decode`,
 :func:`~latent_envs.evaluate_latent`, :class:`~latent_envs.LatentVectorEnv` and
-:func:`~latent_envs.optimize.optimize`. The physics always runs on the CPU (numpy,
+:func:`~latent_envs.optim.optimize.optimize`. The physics always runs on the CPU (numpy,
 ``mujoco.batch.Batch``); on a GPU the engine keeps a chunk's policy weights on the device and
 hands observations over once per step, from pinned memory, and actions back. Random draws,
 the novelty filter and checkpoints (CPU tensors) stay on the CPU too. On the CPU nothing

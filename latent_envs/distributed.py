@@ -9,7 +9,7 @@
 - :func:`generate_dataset_sharded` is :func:`latent_envs.generate_dataset` with the action
   signatures computed over Ray workers (the novelty filter runs here); saved as
   ``DIR/dataset.npz``, it is the dataset stage of ``pretrain(out=DIR)``, which reuses it.
-- :func:`run_grid` runs :func:`latent_envs.optimize.optimize` runs (task x algorithm x seed,
+- :func:`run_grid` runs :func:`latent_envs.optimize` runs (task x algorithm x seed,
   :func:`grid`), one Ray task each, every run writing its own folder; called again, it skips
   the runs that finished and restarts the others from scratch.
 
@@ -43,15 +43,15 @@ from tqdm.auto import tqdm
 
 from ._checks import MAX_SEED, check_integer
 from ._io import atomic_write, read_json, safe_name, writable_folder
-from .catalogue import NAMESPACE, TaskSpec, find_task, user_tasks
-from .dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
-from .decoder import load_decoder
-from .engine import Evaluation, episode_seeds, evaluate, resolve_policy, resolve_tasks
-from .family import Family, resolve_family
+from .envs.catalogue import NAMESPACE, TaskSpec, find_task, user_tasks
+from .envs.family import Family, resolve_family
+from .latent.decoder import load_decoder
+from .optim.optimize import EVAL_SEED, OUTPUTS, _latent_id, _settings, optimize
 from .optim.settings import ALGOS, SETTINGS, SearchSettings
-from .optimize import EVAL_SEED, OUTPUTS, _latent_id, _settings, optimize
-from .policies import MLPPolicyFamily, policy_family
-from .probes import probe_states
+from .pretraining.dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
+from .pretraining.probes import probe_states
+from .rollout.engine import Evaluation, episode_seeds, evaluate, resolve_policy, resolve_tasks
+from .rollout.policies import MLPPolicyFamily, policy_family
 
 _INSTALL = "pip install 'latent-envs[ray]'"
 #: bytes a shard regenerates or sends back, at most (by default)
@@ -305,7 +305,7 @@ def _signature_shard(family: str, size: str, seed: int, start: int, stop: int) -
 # -- experiment grids -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GridRun:
-    """One :func:`latent_envs.optimize.optimize` run of a grid (its arguments of the same names;
+    """One :func:`latent_envs.optimize` run of a grid (its arguments of the same names;
     ``env_id`` is kept as the latent id, a plain task id meaning its latent twin, or as the
     Gymnasium id of an env outside the catalogue, whose ``decoder`` then is required)."""
 
@@ -398,7 +398,7 @@ def run_grid(
     ``out/<run.name>``; return what happened to each, in order.
 
     A run's folder holds its settings (``run.json``, written first) and the outputs of
-    :func:`~latent_envs.optimize.optimize`; it is finished when all of them are there. An
+    :func:`~latent_envs.optim.optimize.optimize`; it is finished when all of them are there. An
     unfinished run (killed mid-way, or failed) starts again from scratch. A folder that holds
     another run's settings or outputs is refused before anything runs, unless ``overwrite``; so
     is a finished run whose settings' name now stands for other settings (``summary.json``

@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 from latent_envs import Decoder, PolicyDataset, load_family, pretrain  # noqa: E402
 from latent_envs._io import atomic_write  # noqa: E402
-from latent_envs.autoencoder import TrainConfig  # noqa: E402
-from latent_envs.latent_space import dataset_returns, evaluate_latent  # noqa: E402
+from latent_envs.pretraining.autoencoder import TrainConfig  # noqa: E402
+from latent_envs.pretraining.latent_space import dataset_returns, evaluate_latent  # noqa: E402
 
 RUNS = ROOT / "runs" / "pretrained"
 OUT = ROOT / "pretrained"

@@ -14,8 +14,7 @@ def random_decoder():
     """``random_decoder(family, size, k)``: an untrained decoder (a random network), for API tests."""
     import torch
 
-    from latent_envs.autoencoder import decoder_network
-    from latent_envs.decoder import Decoder
+    from latent_envs.latent.decoder import Decoder, decoder_network
 
     def make(family: str, size: str = "medium", k: int = 2) -> Decoder:
         torch.manual_seed(0)

@@ -14,8 +14,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import latent_envs
 from latent_envs import LatentActionEnv, LatentVectorEnv
 from latent_envs.cli import main
-from latent_envs.gym_family import GymFamily, adapt
-from latent_envs.probes import PROBES, profile_env
+from latent_envs.envs.gym_family import GymFamily, adapt
+from latent_envs.pretraining.probes import PROBES, profile_env
 
 
 class DictReach(gym.Env):

@@ -7,8 +7,8 @@ import pytest
 
 import latent_envs
 from latent_envs.cli import main
-from latent_envs.dataset import generate_dataset
-from latent_envs.decoder import CARD, Decoder
+from latent_envs.latent.decoder import CARD, Decoder
+from latent_envs.pretraining.dataset import generate_dataset
 
 
 def test_random_prints_a_table_for_every_task(capsys):
@@ -70,7 +70,7 @@ def test_evaluate_with_unwritable_plots_fails_before_writing_the_card(tmp_path, 
     dataset = generate_dataset("mountaincar", "medium", n=30, seed=0, progress=False).save(tmp_path / "data.npz")
     latent_envs.load_decoder("mountaincar-medium-1d").save(out)
     card = (out / CARD).read_bytes()
-    monkeypatch.setattr("latent_envs.latent_space.evaluate", lambda *a, **k: pytest.fail("evaluated"))
+    monkeypatch.setattr("latent_envs.pretraining.latent_space.evaluate", lambda *a, **k: pytest.fail("evaluated"))
     assert main(["evaluate", str(out), "--dataset", str(dataset), "--plots", "/proc/x", "--quiet"]) == 2
     assert "/proc/x" in capsys.readouterr().err and (out / CARD).read_bytes() == card
 

@@ -10,15 +10,15 @@ import pytest
 import torch
 
 import latent_envs
-from latent_envs.autoencoder import TrainConfig, load_checkpoint, train_autoencoder
 from latent_envs.cli import main
-from latent_envs.dataset import PolicyDataset, generate_dataset
-from latent_envs.decoder import CARD, load_decoder
 from latent_envs.device import resolve_device
-from latent_envs.latent_space import evaluate_latent, latent_grid
-from latent_envs.optimize import optimize
-from latent_envs.pretrain import CHECKPOINT, pretrain
-from latent_envs.probes import action_signatures, probe_states
+from latent_envs.latent.decoder import CARD, load_decoder
+from latent_envs.optim.optimize import optimize
+from latent_envs.pretraining.autoencoder import TrainConfig, load_checkpoint, train_autoencoder
+from latent_envs.pretraining.dataset import PolicyDataset, generate_dataset
+from latent_envs.pretraining.latent_space import evaluate_latent, latent_grid
+from latent_envs.pretraining.pretrain import CHECKPOINT, pretrain
+from latent_envs.pretraining.probes import action_signatures, probe_states
 
 CUDA = torch.cuda.is_available()
 needs_cuda = pytest.mark.skipif(not CUDA, reason="needs a CUDA GPU")

@@ -27,7 +27,7 @@ from latent_envs.distributed import (  # noqa: E402
     parse_seeds,
     run_grid,
 )
-from latent_envs.optimize import OUTPUTS  # noqa: E402
+from latent_envs.optim.optimize import OUTPUTS  # noqa: E402
 
 MC = latent_envs.list_tasks("mountaincar")
 

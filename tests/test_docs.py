@@ -25,8 +25,8 @@ import gymnasium as gym
 import pytest
 
 import latent_envs
-from latent_envs.catalogue import family_from_json
 from latent_envs.cli import main
+from latent_envs.envs.catalogue import family_from_json
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]
@@ -82,8 +82,8 @@ def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
     """``optimize`` and ``pretrain``, wherever they are called from, run one generation and one
     epoch; latent-space evaluations decode a coarse grid; envs outside the catalogue are profiled
     from a few episodes."""
-    optimize_module = importlib.import_module("latent_envs.optimize")  # latent_envs.pretrain is the function
-    pretrain_module = importlib.import_module("latent_envs.pretrain")
+    optimize_module = importlib.import_module("latent_envs.optim.optimize")
+    pretrain_module = importlib.import_module("latent_envs.pretraining.pretrain")
     real_optimize, real_pretrain = optimize_module.optimize, pretrain_module.pretrain
 
     def optimize(*args, **kwargs):
@@ -99,10 +99,10 @@ def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(optimize_module, "optimize", optimize)
     monkeypatch.setattr(pretrain_module, "pretrain", pretrain)
     monkeypatch.setattr(latent_envs, "pretrain", pretrain)
-    monkeypatch.setattr(latent_envs.latent_space, "GRID_POINTS", {1: 8, 2: 6, 3: 4})
-    monkeypatch.setattr(latent_envs.latent_space, "RANDOM_CODES", 64)
-    monkeypatch.setattr(latent_envs.probes, "PROFILE_EPISODES", 2)
-    monkeypatch.setattr(latent_envs.probes, "PROBE_POLICIES", 8)
+    monkeypatch.setattr(latent_envs.pretraining.latent_space, "GRID_POINTS", {1: 8, 2: 6, 3: 4})
+    monkeypatch.setattr(latent_envs.pretraining.latent_space, "RANDOM_CODES", 64)
+    monkeypatch.setattr(latent_envs.pretraining.probes, "PROFILE_EPISODES", 2)
+    monkeypatch.setattr(latent_envs.pretraining.probes, "PROBE_POLICIES", 8)
 
 
 class _Parsed(Exception):
@@ -133,7 +133,7 @@ def folders(tmp_path_factory) -> Iterator[dict[str, Path]]:
 @pytest.fixture
 def forget_new_tasks():
     """The tasks a block registers (``register_task``) are forgotten after it."""
-    from latent_envs import catalogue
+    from latent_envs.envs import catalogue
 
     before = {t.id for t in catalogue.user_tasks()}
     yield

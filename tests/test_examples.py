@@ -34,3 +34,11 @@ def test_random_search_is_seeded():
     a, b = module.main(budget=3, seed=5), module.main(budget=3, seed=5)
     np.testing.assert_array_equal(a[0], b[0])
     assert a[1] == b[1]
+
+
+def test_the_maze_trajectory_picture_is_drawn(tmp_path, random_decoder):
+    plot_trajectories = _load("maze_trajectories").plot_trajectories
+    path = plot_trajectories(random_decoder("pointmaze"), tmp_path / "maze.png", side=2)
+    assert path.stat().st_size > 5000
+    with pytest.raises(ValueError, match="not of the pointmaze family"):
+        plot_trajectories(random_decoder("reacher"), tmp_path / "x.png", side=2)

@@ -20,12 +20,12 @@ from safetensors.torch import load_file, save_file
 
 import latent_envs
 from latent_envs._io import LOCK_NAME, atomic_write, run_lock
-from latent_envs.autoencoder import TrainConfig, decoder_network, train_autoencoder
 from latent_envs.cli import main
-from latent_envs.dataset import PolicyDataset, generate_dataset
-from latent_envs.decoder import CARD, Decoder
-from latent_envs.gym_family import GymFamily
-from latent_envs.pretrain import CHECKPOINT, pretrain
+from latent_envs.envs.gym_family import GymFamily
+from latent_envs.latent.decoder import CARD, Decoder, decoder_network
+from latent_envs.pretraining.autoencoder import TrainConfig, train_autoencoder
+from latent_envs.pretraining.dataset import PolicyDataset, generate_dataset
+from latent_envs.pretraining.pretrain import CHECKPOINT, pretrain
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,7 +140,7 @@ def test_a_diverging_training_stops_and_keeps_the_last_finite_checkpoint(tmp_pat
     dataset = generate_dataset("mountaincar", "small", n=40, progress=False)
     path = tmp_path / CHECKPOINT
     train_autoencoder(dataset, TrainConfig(epochs=3), checkpoint=path, progress=False, stop_after=1)
-    monkeypatch.setattr("latent_envs.autoencoder.behaviour_loss_backward", lambda *args: float("nan"))
+    monkeypatch.setattr("latent_envs.pretraining.autoencoder.behaviour_loss_backward", lambda *args: float("nan"))
     with pytest.raises(ValueError, match=f"training diverged at epoch 2 .*{CHECKPOINT} keeps epoch 1"):
         train_autoencoder(dataset, TrainConfig(epochs=3), checkpoint=path, progress=False)
     with safe_open(path, "pt") as f:

@@ -179,7 +179,7 @@ def test_float16_storage_halves_the_file_and_decodes_close(tmp_path):
 def test_the_module_docstring_example_runs():
     import doctest
 
-    import latent_envs.latent_env as module
+    import latent_envs.latent.latent_env as module
 
     failures, tried = doctest.testmod(module)
     assert tried > 0 and failures == 0

@@ -9,7 +9,7 @@ import pytest
 import latent_envs
 from latent_envs.cli import main
 from latent_envs.optim import PAPER_SETTINGS, PGPE, SearchSettings, search_settings
-from latent_envs.optimize import EVAL_SEED, optimize
+from latent_envs.optim.optimize import EVAL_SEED, optimize
 
 
 def _run(es, fitness, generations):
@@ -108,7 +108,7 @@ def test_optimize_is_deterministic_for_a_seed(tmp_path):
 
 @pytest.mark.parametrize("algo", ["pgpe", "cma"])
 def test_a_warm_start_scores_random_codes_first_and_starts_at_the_best(tmp_path, algo, monkeypatch):
-    import latent_envs.optimize as module
+    import latent_envs.optim.optimize as module
 
     starts = []
     runner = getattr(module, f"_{algo}")
@@ -192,7 +192,7 @@ def test_the_same_pgpe_searches_raw_policy_weights():
 # -- outputs: validated first, written as they grow, never over another run -------------------------
 def no_search(monkeypatch):
     for stage in ("_warm_start", "_pgpe", "_cma"):
-        monkeypatch.setattr(f"latent_envs.optimize.{stage}", lambda *a: pytest.fail("searched before failing"))
+        monkeypatch.setattr(f"latent_envs.optim.optimize.{stage}", lambda *a: pytest.fail("searched before failing"))
 
 
 @pytest.mark.parametrize("out", ["/dev/null", "/proc/x", "/dev/null/x"])
@@ -252,7 +252,7 @@ def test_the_curve_shows_the_success_threshold(tmp_path, monkeypatch):
     import gymnasium as gym
     from matplotlib.axes import Axes
 
-    from latent_envs.optimize import plot_curve, success_threshold
+    from latent_envs.optim.optimize import plot_curve, success_threshold
 
     lines = []
     axhline = Axes.axhline
@@ -277,7 +277,7 @@ def test_video_of_the_solution(tmp_path, monkeypatch, capsys):
     import gymnasium as gym
 
     make = gym.make
-    monkeypatch.setattr("latent_envs.optimize.gym.make", lambda *a, **kw: make(*a, **kw, max_episode_steps=12))
+    monkeypatch.setattr("latent_envs.optim.optimize.gym.make", lambda *a, **kw: make(*a, **kw, max_episode_steps=12))
     video = tmp_path / "solution.gif"
     assert main(["optimize", "--generations", "2", "--final-episodes", "1", "--quiet", "--out",
                  str(tmp_path / "run"), "--video", str(video)]) == 0
@@ -312,7 +312,7 @@ def test_a_task_that_cannot_render_fails_before_the_search(tmp_path, monkeypatch
             raise RuntimeError("no OpenGL context")
 
     make = gym.make
-    monkeypatch.setattr("latent_envs.optimize.gym.make", lambda *a, **kw: Broken(make(*a, **kw)))
+    monkeypatch.setattr("latent_envs.optim.optimize.gym.make", lambda *a, **kw: Broken(make(*a, **kw)))
     no_search(monkeypatch)
     assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--quiet", "--out", str(tmp_path / "run"),
                  "--video", str(tmp_path / "x.gif")]) == 2
@@ -356,7 +356,7 @@ def test_search_counts_may_be_numpy_integers_and_are_stored_as_python_ints():
 
 
 def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the_best_of_those(tmp_path, monkeypatch):
-    import latent_envs.optimize as module
+    import latent_envs.optim.optimize as module
 
     starts = []
     monkeypatch.setattr(module, "_cma", lambda *a: starts.append(a[-1]) or a[-1])
@@ -391,7 +391,7 @@ def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_pa
 
 
 def test_restarts_search_from_the_next_best_warm_codes_and_keep_the_best_solution(tmp_path, monkeypatch):
-    import latent_envs.optimize as module
+    import latent_envs.optim.optimize as module
 
     calls = []
     cma = module._cma

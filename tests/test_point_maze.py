@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import latent_envs
-from latent_envs.envs.point_maze import GOAL_CELL, START_CELL, PointMazeTaskEnv, maze_env, plot_trajectories
+from latent_envs.envs.point_maze import GOAL_CELL, START_CELL, PointMazeTaskEnv, maze_env
 
 
 def test_the_task_env_is_gymnasium_robotics_point_maze_step_for_step():
@@ -48,13 +48,6 @@ def test_pushing_right_reaches_the_bottom_right_cell_and_not_the_far_end():
 def test_keywords_that_change_the_maze_are_refused():
     with pytest.raises(TypeError, match="maze_map"):
         PointMazeTaskEnv(maze_map=[[1]])
-
-
-def test_the_trajectory_picture_is_drawn(tmp_path, random_decoder):
-    path = plot_trajectories(random_decoder("pointmaze"), tmp_path / "maze.png", side=2)
-    assert path.stat().st_size > 5000
-    with pytest.raises(ValueError, match="not of the pointmaze family"):
-        plot_trajectories(random_decoder("reacher"), tmp_path / "x.png", side=2)
 
 
 def test_the_family_is_in_the_catalogue_with_its_bundled_decoder():

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 import latent_envs
-from latent_envs.policies import _elu_, _MLPActions
+from latent_envs.rollout.policies import _elu_, _MLPActions
 
 
 @pytest.mark.parametrize(

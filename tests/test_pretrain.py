@@ -16,7 +16,10 @@ import torch
 from torch import nn
 
 from latent_envs import evaluate, policy_family
-from latent_envs.autoencoder import (
+from latent_envs.cli import main
+from latent_envs.envs.catalogue import _probe_states, load_family
+from latent_envs.latent.decoder import BOXES, CARD, WEIGHTS, Decoder
+from latent_envs.pretraining.autoencoder import (
     BehaviourAutoencoder,
     TrainConfig,
     behaviour_loss,
@@ -25,11 +28,8 @@ from latent_envs.autoencoder import (
     loss_chunk,
     train_autoencoder,
 )
-from latent_envs.catalogue import _probe_states, load_family
-from latent_envs.cli import main
-from latent_envs.dataset import PolicyDataset, generate_dataset
-from latent_envs.decoder import BOXES, CARD, WEIGHTS, Decoder
-from latent_envs.latent_space import (
+from latent_envs.pretraining.dataset import PolicyDataset, generate_dataset
+from latent_envs.pretraining.latent_space import (
     LatentEvaluation,
     dataset_returns,
     evaluate_latent,
@@ -37,9 +37,9 @@ from latent_envs.latent_space import (
     plot_landscapes,
     recovery,
 )
-from latent_envs.novelty import knn, novelty
-from latent_envs.pretrain import pretrain
-from latent_envs.probes import action_signatures, probe_states
+from latent_envs.pretraining.novelty import knn, novelty
+from latent_envs.pretraining.pretrain import pretrain
+from latent_envs.pretraining.probes import action_signatures, probe_states
 
 TASKS_DIR = Path(__file__).resolve().parents[1] / "tasks"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -552,7 +552,7 @@ def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkey
     cache = tmp_path / "returns.npz"
     first = dataset_returns(dataset, cache=cache)
     assert cache.exists() and sorted(first) == sorted(mountaincar_task_ids())
-    monkeypatch.setattr("latent_envs.latent_space.evaluate", lambda *a, **k: pytest.fail("cache not used"))
+    monkeypatch.setattr("latent_envs.pretraining.latent_space.evaluate", lambda *a, **k: pytest.fail("cache not used"))
     again = dataset_returns(dataset, cache=cache)
     for t in first:
         np.testing.assert_array_equal(again[t], first[t])
@@ -680,7 +680,7 @@ def test_decode_torch_is_decode_and_differentiable(pretrained):
 
 def test_epochs_and_lr_as_arguments_equal_a_config(tmp_path):
     import latent_envs
-    from latent_envs.autoencoder import TrainConfig
+    from latent_envs.pretraining.autoencoder import TrainConfig
 
     kwargs = {"n": 40, "latent_dim": 1, "progress": False}
     by_args = latent_envs.pretrain("mountaincar", "small", out=tmp_path / "a", epochs=2, lr=1e-3, **kwargs)

@@ -15,12 +15,18 @@ import pytest
 import torch
 
 from latent_envs._io import LOCK_NAME, atomic_write, run_lock
-from latent_envs.autoencoder import TrainConfig, _restore, load_checkpoint, save_checkpoint, train_autoencoder
 from latent_envs.cli import main
-from latent_envs.dataset import generate_dataset
-from latent_envs.decoder import CARD, Decoder
-from latent_envs.latent_space import dataset_returns
-from latent_envs.pretrain import CHECKPOINT, pretrain
+from latent_envs.latent.decoder import CARD, Decoder
+from latent_envs.pretraining.autoencoder import (
+    TrainConfig,
+    _restore,
+    load_checkpoint,
+    save_checkpoint,
+    train_autoencoder,
+)
+from latent_envs.pretraining.dataset import generate_dataset
+from latent_envs.pretraining.latent_space import dataset_returns
+from latent_envs.pretraining.pretrain import CHECKPOINT, pretrain
 
 RECIPE = {"family": "mountaincar", "size": "small", "n": 60, "latent_dim": 1, "seed": 0}
 

@@ -535,7 +535,7 @@ def test_halfcheetah_positive_pitch_is_nose_down():
 
 
 def test_one_parser_reads_every_spelling_of_a_task_id():
-    from latent_envs.catalogue import parse_task_id
+    from latent_envs.envs.catalogue import parse_task_id
 
     for spelling in ("HopperJump-v0", "latent_envs/HopperJump-v0", "latent_envs:latent_envs/HopperJump-v0"):
         assert parse_task_id(spelling) == ("HopperJump-v0", False)

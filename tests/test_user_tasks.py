@@ -10,8 +10,8 @@ import pytest
 import torch
 
 import latent_envs
-from latent_envs import catalogue
-from latent_envs.optimize import optimize
+from latent_envs.envs import catalogue
+from latent_envs.optim.optimize import optimize
 
 
 def x_velocity(features, terminated):

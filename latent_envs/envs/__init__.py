@@ -13,8 +13,8 @@ from typing import Protocol, cast
 
 import gymnasium as gym
 
-from ..catalogue import FAMILY_NAMES, load_family, register_with_gymnasium
 from .base import Simulator, Task
+from .catalogue import FAMILY_NAMES, load_family, register_with_gymnasium
 
 
 class FamilyModule(Protocol):
@@ -48,8 +48,8 @@ def register_tasks() -> None:
     ``latent_envs/Latent<Task>-v0`` (decoder: the family's bundled one), and :data:`LATENT_ID`
     (idempotent)."""
     if LATENT_ID not in gym.registry:
-        gym.register(id=LATENT_ID, entry_point="latent_envs.latent_env:LatentActionEnv",
-                     vector_entry_point="latent_envs.latent_env:LatentVectorEnv")
+        gym.register(id=LATENT_ID, entry_point="latent_envs.latent.latent_env:LatentActionEnv",
+                     vector_entry_point="latent_envs.latent.latent_env:LatentVectorEnv")
     for family in FAMILY_NAMES:
         for task in load_family(family).tasks.values():
             register_with_gymnasium(task)

@@ -1,7 +1,7 @@
 """What every task env shares: the compiled task (reward + termination) and the simulator protocol.
 
 A family's physics and features are written once as functions over a batch of states.
-:class:`TaskEnv` envs call them with a batch of one; :mod:`latent_envs.engine` drives a
+:class:`TaskEnv` envs call them with a batch of one; :mod:`latent_envs.rollout.engine` drives a
 :class:`Simulator` that calls the same functions on thousands of episodes at once.
 """
 
@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from ..catalogue import TaskSpec, find_task, load_family
-from ..rewards import Features, Reward, make_reward
+from .catalogue import TaskSpec, find_task, load_family
+from .rewards import Features, Reward, make_reward
 
 Slots = np.ndarray | slice
 

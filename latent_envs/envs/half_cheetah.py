@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from ..rewards import Features
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
+from .rewards import Features
 
 TURN = 2 * np.pi
 

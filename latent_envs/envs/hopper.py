@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 
-from ..rewards import Features
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
+from .rewards import Features
 
 
 class HopperTaskEnv(MujocoTaskEnv, HopperEnv):

@@ -15,9 +15,9 @@ import numpy as np
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 from gymnasium.error import ResetNeeded
 
-from ..catalogue import load_family
-from ..rewards import Features
 from .base import Simulator, Slots, Task, action_error
+from .catalogue import load_family
+from .rewards import Features
 
 MIN_POSITION, MAX_POSITION, MAX_SPEED, POWER = -1.2, 0.6, 0.07, 0.0015
 FAMILY = "mountaincar"

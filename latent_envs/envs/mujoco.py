@@ -23,9 +23,9 @@ from gymnasium import logger, spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.error import ResetNeeded
 
-from ..catalogue import load_family
-from ..rewards import Features
 from .base import Simulator, Slots, Task, action_error
+from .catalogue import load_family
+from .rewards import Features
 
 State = Mapping[str, np.ndarray]  # "qpos" ([n,] nq), "qvel" ([n,] nv) and the family's derived fields
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps

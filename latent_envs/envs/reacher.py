@@ -10,8 +10,8 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
-from ..rewards import Features
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
+from .rewards import Features
 
 
 def _components(x: np.ndarray) -> tuple[np.ndarray, ...] | list[float]:

@@ -4,7 +4,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
-from ..catalogue import FAMILY_NAMES, load_family
+from ..envs.catalogue import FAMILY_NAMES, load_family
 from .pgpe import PGPE
 from .settings import ALGOS, SETTINGS, SearchSettings, search_settings
 

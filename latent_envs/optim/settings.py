@@ -125,7 +125,7 @@ class SearchSource(Protocol):
 
 def search_settings(task: SearchSource, name: SettingsName = "default") -> SearchSettings:
     """The ``"default"`` or ``"paper"`` settings of a catalogue task's latent twin, or of a
-    :class:`~latent_envs.gym_family.GymFamily`'s env: its ``pgpe`` entry (``"paper"``) or its
+    :class:`~latent_envs.envs.gym_family.GymFamily`'s env: its ``pgpe`` entry (``"paper"``) or its
     ``search`` entry (``"default"``)."""
     if name not in SETTINGS:
         raise ValueError(f"unknown settings {name!r}; known: {', '.join(SETTINGS)}")

@@ -31,23 +31,24 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 
-from ._checks import check_integer, check_number
-from ._io import atomic_write, parse_json
+from .._checks import check_integer, check_number
+from .._io import atomic_write, parse_json
+from ..device import Device, resolve_device
+from ..envs.family import Family, resolve_family
+from ..envs.gym_family import MAX_LR
+from ..latent.decoder import MAX_LATENT_DIM, decoder_network
+from ..rollout.policies import MLPPolicyFamily
 from .dataset import PolicyDataset
-from .device import Device, resolve_device
-from .family import Family, resolve_family
-from .gym_family import MAX_LR
-from .policies import MLPPolicyFamily
 from .probes import action_signatures
 
 #: the largest latent dimension, epochs and seed accepted (from arguments or files)
-MAX_LATENT_DIM, MAX_EPOCHS, MAX_SEED = 1024, 100_000, 2**63
+MAX_EPOCHS, MAX_SEED = 100_000, 2**63
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Autoencoder training settings (defaults: the paper's; ``lr=None``: the family's
-    catalogue rate, :attr:`~latent_envs.catalogue.FamilySpec.autoencoder_lr`)."""
+    catalogue rate, :attr:`~latent_envs.envs.catalogue.FamilySpec.autoencoder_lr`)."""
 
     latent_dim: int = 2
     epochs: int = 50
@@ -76,12 +77,6 @@ class TrainConfig:
 def encoder_network(num_params: int, latent_dim: int) -> nn.Sequential:
     """The encoder ``P -> 25 (ELU) -> 10 -> k`` (of standardised parameters)."""
     return nn.Sequential(nn.Linear(num_params, 25), nn.ELU(), nn.Linear(25, 10), nn.Linear(10, latent_dim))
-
-
-def decoder_network(latent_dim: int, num_params: int) -> nn.Sequential:
-    """The decoder ``k -> 10 (ELU) -> 25 -> P`` (to standardised parameters); a saved
-    :class:`~latent_envs.Decoder` holds its weights."""
-    return nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
 
 
 class BehaviourAutoencoder(nn.Module):

@@ -83,14 +83,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers import TimeLimit
 
-from ._checks import check_integer
-from .catalogue import find_task, load_family, names_task
+from .._checks import check_integer
+from ..device import Device, resolve_device
+from ..envs import Task
+from ..envs.catalogue import find_task, load_family, names_task
+from ..envs.gym_family import import_env_module
+from ..rollout.engine import Evaluation, evaluate
+from ..rollout.policies import play_episode
 from .decoder import Decoder, list_pretrained, load_decoder
-from .device import Device, resolve_device
-from .engine import Evaluation, evaluate
-from .envs import Task
-from .gym_family import import_env_module
-from .policies import play_episode
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -213,7 +213,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
         render_mode: ``None``, ``"rgb_array"`` or ``"rgb_array_list"``.
 
-    See :mod:`latent_envs.latent_env` for the spaces, seeding, rendering and info.
+    See :mod:`latent_envs.latent.latent_env` for the spaces, seeding, rendering and info.
     """
 
     metadata = {"render_modes": list(RENDER_MODES)}

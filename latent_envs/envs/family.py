@@ -1,8 +1,8 @@
 """What the pipeline knows of a family of policies' env: the :class:`Family` protocol.
 
-Two implementations: a catalogue family (:class:`~latent_envs.catalogue.FamilySpec`, its tasks
+Two implementations: a catalogue family (:class:`~latent_envs.envs.catalogue.FamilySpec`, its tasks
 written once in its module and simulated in one batch) and any Gymnasium env
-(:class:`~latent_envs.gym_family.GymFamily`, its own reward its one task, stepped through
+(:class:`~latent_envs.envs.gym_family.GymFamily`, its own reward its one task, stepped through
 Gymnasium's vector envs). A family is resolved once, where the user names it
 (:func:`resolve_family`), and passed down as the object; nothing below asks which kind it is.
 """
@@ -15,8 +15,8 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from .base import Simulator
 from .catalogue import FamilySpec, TaskSpec, load_family
-from .envs.base import Simulator
 from .gym_family import GymFamily
 
 
@@ -65,9 +65,9 @@ class Family(Protocol):
 
 def resolve_family(family: str | Mapping[str, Any] | Family) -> Family:
     """The :class:`Family` ``family`` names: a catalogue name's entry, the
-    :class:`~latent_envs.gym_family.GymFamily` of a JSON form (as datasets and cards store it; nothing
+    :class:`~latent_envs.envs.gym_family.GymFamily` of a JSON form (as datasets and cards store it; nothing
     is imported), or the family itself. An env id outside the catalogue is measured first
-    (:func:`latent_envs.probes.profile_env`)."""
+    (:func:`latent_envs.pretraining.probes.profile_env`)."""
     if isinstance(family, str):
         return load_family(family)
     if isinstance(family, Mapping):

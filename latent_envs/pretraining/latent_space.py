@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from ._io import atomic_write, safe_name
+from .._io import atomic_write, safe_name
+from ..device import Device, resolve_device
+from ..latent.decoder import DEFAULT_BOX, Decoder
+from ..rollout.engine import evaluate
 from .dataset import PolicyDataset
-from .decoder import DEFAULT_BOX, Decoder
-from .device import Device, resolve_device
-from .engine import evaluate
 
 GRID_POINTS = {1: 100, 2: 50, 3: 17}
 RANDOM_CODES = 10_000

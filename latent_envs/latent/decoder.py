@@ -22,12 +22,11 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from ._checks import check_integer
-from ._io import atomic_write, read_json
-from .autoencoder import MAX_LATENT_DIM, decoder_network
-from .device import Device, resolve_device
-from .family import Family, resolve_family
-from .policies import MLPPolicyFamily, policy_family
+from .._checks import check_integer
+from .._io import atomic_write, read_json
+from ..device import Device, resolve_device
+from ..envs.family import Family, resolve_family
+from ..rollout.policies import MLPPolicyFamily, policy_family
 
 WEIGHTS, CARD = "decoder.safetensors", "decoder.json"
 FORMAT = "latent-envs-decoder/1"
@@ -35,6 +34,16 @@ FORMAT = "latent-envs-decoder/1"
 BOXES = ("minmax", "tukey", "iqr")
 DEFAULT_BOX = "minmax"
 _STORAGE = {torch.float32: "float32", torch.float16: "float16"}
+
+
+#: the largest latent dimension accepted (from arguments or files)
+MAX_LATENT_DIM = 1024
+
+
+def decoder_network(latent_dim: int, num_params: int) -> nn.Sequential:
+    """The decoder ``k -> 10 (ELU) -> 25 -> P`` (to standardised parameters); a saved
+    :class:`Decoder` holds its weights."""
+    return nn.Sequential(nn.Linear(latent_dim, 10), nn.ELU(), nn.Linear(10, 25), nn.Linear(25, num_params))
 
 
 class Decoder:
@@ -45,7 +54,7 @@ class Decoder:
         mean, std: the parameter standardisation it undoes.
         codes_quantiles: ``(5, k)`` min, Q1, median, Q3, max of the training codes.
         card: metadata (see :data:`CARD`); needs ``family`` and ``size``, and for an env outside
-            the catalogue ``env``, its :class:`~latent_envs.gym_family.GymFamily` as JSON.
+            the catalogue ``env``, its :class:`~latent_envs.envs.gym_family.GymFamily` as JSON.
 
     A decoder is a frozen artefact: :meth:`decode` uses a float64 copy of ``network`` taken here.
     """

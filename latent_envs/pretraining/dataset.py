@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import MAX_SEED, check_integer, check_memory, check_number
-from ._io import atomic_write, parse_json
-from .device import Device, resolve_device
-from .family import Family, resolve_family
+from .._checks import MAX_SEED, check_integer, check_memory, check_number
+from .._io import atomic_write, parse_json
+from ..device import Device, resolve_device
+from ..envs.family import Family, resolve_family
+from ..rollout.policies import MLPPolicyFamily, policy_family
 from .novelty import novelty
-from .policies import MLPPolicyFamily, policy_family
 from .probes import action_signatures
 
 _FORMAT = "latent-envs-dataset/1"
@@ -33,7 +33,7 @@ MAX_POLICIES = 10**9
 class PolicyDataset:
     """The recipe of a novelty-filtered policy dataset.
 
-    ``family`` is a :class:`~latent_envs.family.Family` (given as one or a catalogue name; stored
+    ``family`` is a :class:`~latent_envs.envs.family.Family` (given as one or a catalogue name; stored
     as its JSON form); ``indices`` are the kept policies (ascending); ``novelty`` holds the scores of all
     ``n`` generated policies (mean distance to their ``k`` nearest neighbours' actions on the
     family's probe states); ``timings`` the seconds each stage took.
@@ -127,8 +127,8 @@ def generate_dataset(
     ``keep=0.9`` reads the paper's "10% novelty-based cut-down" as dropping the 10% least
     novel policies. Novelty is the mean Euclidean distance to the ``k`` nearest neighbours
     between the policies' actions on the probe ``states`` (default: the family's
-    :meth:`~latent_envs.family.Family.probe_states`; those of an env outside the catalogue come from
-    :func:`~latent_envs.probes.profile_env`), by exact kNN. ``device`` is where the
+    :meth:`~latent_envs.envs.family.Family.probe_states`; those of an env outside the catalogue come from
+    :func:`~latent_envs.pretraining.probes.profile_env`), by exact kNN. ``device`` is where the
     policies' actions are computed; the kNN runs on the CPU.
     """
     check_recipe(n, keep, k)

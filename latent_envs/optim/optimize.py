@@ -41,17 +41,17 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from ._checks import check_integer
-from ._io import atomic_write, run_lock, safe_name, writable_folder
-from .catalogue import find_task, load_family, names_task, parse_task_id
-from .decoder import load_decoder
-from .device import Device, resolve_device
-from .envs import LATENT_ID
-from .gym_family import import_env_module
-from .latent_env import LatentActionEnv, LatentVectorEnv
-from .optim import PGPE
-from .optim.settings import ALGOS, STARTED, SearchSettings, SearchSource, SettingsName, search_settings
-from .policies import MLPPolicyFamily, play_episode
+from .._checks import check_integer
+from .._io import atomic_write, run_lock, safe_name, writable_folder
+from ..device import Device, resolve_device
+from ..envs import LATENT_ID
+from ..envs.catalogue import find_task, load_family, names_task, parse_task_id
+from ..envs.gym_family import import_env_module
+from ..latent.decoder import load_decoder
+from ..latent.latent_env import LatentActionEnv, LatentVectorEnv
+from ..rollout.policies import MLPPolicyFamily, play_episode
+from . import PGPE
+from .settings import ALGOS, STARTED, SearchSettings, SearchSource, SettingsName, search_settings
 
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 #: the most episodes of the final and of each curve evaluation

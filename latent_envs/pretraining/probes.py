@@ -15,13 +15,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ._checks import MAX_SEED, check_integer
-from .catalogue import NAMESPACE
-from .device import Device, resolve_device
-from .engine import evaluate
-from .family import Family, resolve_family
-from .gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
-from .policies import MLPPolicyFamily, play_episode, policy_family
+from .._checks import MAX_SEED, check_integer
+from ..device import Device, resolve_device
+from ..envs.catalogue import NAMESPACE
+from ..envs.family import Family, resolve_family
+from ..envs.gym_family import GymFamily, adapt, import_env_module, registered_id, split_env_id
+from ..rollout.engine import evaluate
+from ..rollout.policies import MLPPolicyFamily, play_episode, policy_family
 
 PROFILE_EPISODES = 20  #: episodes of uniformly random actions that measure unbounded observation dimensions
 PROBE_POLICIES = 200  #: random MLP policies (one episode each) whose visited states the probes are drawn from

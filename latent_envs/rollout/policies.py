@@ -25,9 +25,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ._checks import MAX_SEED, check_integer, check_memory
-from ._io import read_rows
-from .family import Family, resolve_family
+from .._checks import MAX_SEED, check_integer, check_memory
+from .._io import read_rows
+from ..envs.family import Family, resolve_family
 
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
 
@@ -37,7 +37,7 @@ class MLPPolicyFamily:
 
     Args:
         family: a catalogue family, e.g. ``"mountaincar"`` (see :data:`latent_envs.FAMILY_NAMES`),
-            or a :class:`~latent_envs.family.Family` (e.g. any Gymnasium env's ``GymFamily``).
+            or a :class:`~latent_envs.envs.family.Family` (e.g. any Gymnasium env's ``GymFamily``).
         size: a size name of the family (``"small"``, ``"medium"``, ``"large"``).
 
     Example::
@@ -273,7 +273,7 @@ class _MLPActions(torch.autograd.Function):
 
 def policy_family(family: str | Family, size: str = "medium") -> MLPPolicyFamily:
     """The (cached) :class:`MLPPolicyFamily` of ``family`` (a catalogue name or a
-    :class:`~latent_envs.family.Family`) and ``size``."""
+    :class:`~latent_envs.envs.family.Family`) and ``size``."""
     return _policy_family(resolve_family(family), size)
 
 

@@ -23,15 +23,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ._io import atomic_write, read_json, run_lock
-from ._version import __version__
+from .._io import atomic_write, read_json, run_lock
+from .._version import __version__
+from ..device import Device, resolve_device
+from ..envs.family import Family
+from ..envs.gym_family import POLICY_SIZES, GymFamily, import_env_module, split_env_id
+from ..latent.decoder import CARD, DEFAULT_BOX, Decoder
+from ..rollout.policies import policy_family
 from .autoencoder import TrainConfig, TrainResult, load_checkpoint, read_checkpoint, resolve_config, train_autoencoder
 from .dataset import PolicyDataset, check_recipe, generate_dataset
-from .decoder import CARD, DEFAULT_BOX, Decoder
-from .device import Device, resolve_device
-from .family import Family
-from .gym_family import POLICY_SIZES, GymFamily, import_env_module, split_env_id
-from .policies import policy_family
 from .probes import profile_env
 
 CHECKPOINT = "checkpoint.safetensors"
@@ -60,7 +60,7 @@ def pretrain(
     """Run (or resume) the pipeline for a catalogue ``family``, or for any Gymnasium ``env``
     id, and policy ``size``; return the final decoder, also saved in ``out``.
 
-    An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.probes.profile_env`:
+    An ``env`` outside the catalogue is profiled first (:func:`~latent_envs.pretraining.probes.profile_env`:
     its standardisation box, its probe states), into ``out/env.json`` and ``out/probes.npy``;
     its one task is the env's own reward. ``config`` holds the training settings other than
     ``latent_dim`` and ``seed``, which always come from the arguments of the same name, as do

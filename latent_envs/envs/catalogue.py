@@ -6,7 +6,7 @@ its action dimension, the layout of its probe states, the engine's chunk of epis
 paper's PGPE settings and the package's default search, the policy sizes, the thresholds of its
 terminations, the default learning rate of its autoencoder and, per task, a reward
 *specification* (and, where it differs from the family's, its default search).
-The reward and termination *code* lives once in :mod:`latent_envs.rewards` and the family
+The reward and termination *code* lives once in :mod:`latent_envs.envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
 
 Tasks of the user's own (:func:`register_task`) join the catalogue at run time, on any of its
@@ -31,7 +31,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ._checks import check_number
+from .._checks import check_number
 from .rewards import make_reward
 
 NAMESPACE = "latent_envs"
@@ -49,7 +49,7 @@ class TaskSpec:
     id: str
     family: str
     description: str
-    #: a catalogue reward entry (:mod:`latent_envs.rewards`), or a user's ``reward(features, terminated)``
+    #: a catalogue reward entry (:mod:`latent_envs.envs.rewards`), or a user's ``reward(features, terminated)``
     reward: Mapping[str, Any] | Callable[..., Any]
     terminates_when: str | None  #: name of a boolean feature, or ``None`` (time limit only)
     reward_threshold: float | None = None  #: the return at which the task counts as solved, where one is set
@@ -97,7 +97,7 @@ class ProbeSpec:
 
 @dataclass(frozen=True, eq=False)
 class FamilySpec:
-    """An environment family's catalogue entry: a :class:`~latent_envs.family.Family`."""
+    """An environment family's catalogue entry: a :class:`~latent_envs.envs.family.Family`."""
 
     name: str
     title: str
@@ -293,7 +293,7 @@ def register_task(
     ``"NS/LatentName-vN"`` (on ``decoder``, default the family's bundled one).
 
     ``reward`` is a catalogue reward entry (``{"kind": "indicator", "feature": "x_velocity",
-    "below": -0.2}``, see :mod:`latent_envs.rewards`) or a function ``reward(features,
+    "below": -0.2}``, see :mod:`latent_envs.envs.rewards`) or a function ``reward(features,
     terminated)`` of the family's named features, written with array arithmetic so that it scores
     one step and a batch of thousands alike; ``terminates_when`` names a boolean feature that ends
     the episode (``None``: the time limit only); ``search`` overrides entries of the family's
@@ -345,7 +345,7 @@ def register_task_file(path: str | os.PathLike) -> tuple[TaskSpec, ...]:
     """Register the tasks of a JSON file ``{"tasks": {"NS/Name-vN": {"family": ..., "reward":
     {...}, ...}}}`` (the arguments of :func:`register_task`, the reward a catalogue entry); a
     ValueError naming the file and the task if one is malformed."""
-    from ._io import read_json
+    from .._io import read_json
 
     data = read_json(path, "task file")
     if not isinstance(data, dict) or not isinstance(data.get("tasks"), dict) or set(data) != {"tasks"}:
@@ -383,8 +383,8 @@ def register_with_gymnasium(task: TaskSpec) -> None:
         gym.register(id=task.env_id, entry_point=f"{family.module}:ENV", kwargs={"task": task.id},
                      max_episode_steps=family.max_episode_steps, reward_threshold=task.reward_threshold)
     if task.latent_env_id not in gym.registry:
-        gym.register(id=task.latent_env_id, entry_point="latent_envs.latent_env:LatentActionEnv",
-                     vector_entry_point="latent_envs.latent_env:LatentVectorEnv",
+        gym.register(id=task.latent_env_id, entry_point="latent_envs.latent.latent_env:LatentActionEnv",
+                     vector_entry_point="latent_envs.latent.latent_env:LatentVectorEnv",
                      kwargs={"env": task.env_id, "decoder": task.decoder or family.latent_decoder},
                      reward_threshold=task.reward_threshold)  # the reward is a mean return of the task
 

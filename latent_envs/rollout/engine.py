@@ -32,12 +32,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ._checks import check_integer, check_memory
-from ._io import read_rows
-from .catalogue import find_task, load_family, names_task, parse_task_id
-from .device import Device, resolve_device
-from .envs.base import Simulator, Task
-from .family import Family
+from .._checks import check_integer, check_memory
+from .._io import read_rows
+from ..device import Device, resolve_device
+from ..envs.base import Simulator, Task
+from ..envs.catalogue import find_task, load_family, names_task, parse_task_id
+from ..envs.family import Family
 from .policies import MLPPolicyFamily, policy_family
 
 _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
@@ -148,7 +148,7 @@ def evaluate(
     Args:
         tasks: a task id or ids of one family (``"MountainCarStandard-v0"``, with or without
             the ``latent_envs/`` namespace); or the Gymnasium id of a ``policy`` family made
-            from any env (:class:`~latent_envs.gym_family.GymFamily`), its one task.
+            from any env (:class:`~latent_envs.envs.gym_family.GymFamily`), its one task.
         policies: ``(N, P)`` flat parameter vectors (numpy, torch or a ``np.memmap``; read
             chunk by chunk).
         policy: the policy size (``"small"``, ``"medium"``, ``"large"``) or family; by default

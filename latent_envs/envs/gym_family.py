@@ -3,7 +3,7 @@
 A :class:`GymFamily` is what the pipeline needs to know of an env it was not written for: the
 box that standardises policy inputs, the action box the policies' ``tanh`` outputs are mapped
 onto, the time limit, and the defaults of the paper's settings. The env's own reward is its one
-task. :func:`latent_envs.probes.profile_env` measures it, from the states random behaviour visits::
+task. :func:`latent_envs.pretraining.probes.profile_env` measures it, from the states random behaviour visits::
 
     family, probes = profile_env("Pendulum-v1", seed=0)
     policies = policy_family(family, "medium")        # an MLPPolicyFamily like any other
@@ -18,7 +18,7 @@ Standardisation: observation dimensions whose box is finite use it, as the catal
 boxes do; unbounded ones use the mean and standard deviation of the states visited under
 uniformly random actions, written as the box ``mean -+ sqrt(3) std`` whose uniform distribution
 has them. Probe states, on which behaviours are compared, are drawn (seeded) from the states the
-dataset's first random MLP policies visit (:mod:`latent_envs.probes`).
+dataset's first random MLP policies visit (:mod:`latent_envs.pretraining.probes`).
 
 Env ids and imports: a Gymnasium id may name the module that registers it (``"mymod:my/Env-v0"``)
 only where the user types it (``profile_env``, the command line). A family stores the plain
@@ -46,10 +46,9 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
-from ._checks import check_integer, check_number
+from .._checks import check_integer, check_number
+from .base import Simulator, Slots
 from .catalogue import TaskSpec
-from .envs.base import Simulator, Slots
-from .optim.settings import SearchSettings
 from .rewards import Features
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
@@ -159,7 +158,7 @@ def own_reward(features: Features, terminated: np.ndarray) -> np.ndarray:
 class GymFamily:
     """A Gymnasium env outside the catalogue, as a policy family (see the module docstring).
 
-    It offers what a catalogue :class:`~latent_envs.catalogue.FamilySpec` offers the policies,
+    It offers what a catalogue :class:`~latent_envs.envs.catalogue.FamilySpec` offers the policies,
     the pipeline and the optimizers, and is stored as JSON (:meth:`to_json`) in datasets and
     decoder cards. Two families are equal when their JSON is.
     """
@@ -194,8 +193,6 @@ class GymFamily:
             {k: _hidden_sizes(self.env_id, k, v) for k, v in dict(self.policy_sizes).items()}))
         object.__setattr__(self, "pgpe", MappingProxyType(dict(self.pgpe)))
         object.__setattr__(self, "search", MappingProxyType(dict(self.search)))
-        SearchSettings.from_mapping({"algo": "pgpe", **self.pgpe}, f"{self.env_id}: pgpe")  # a ValueError if
-        SearchSettings.from_mapping(self.search, f"{self.env_id}: search")  # unknown or out of bounds
         check_number(f"{self.env_id}: autoencoder_lr", self.autoencoder_lr, high=MAX_LR)
         low, high = self.observation_low, self.observation_high
         if low.ndim != 1 or low.shape != high.shape or not np.all(high > low) or not np.isfinite(low + high).all():
@@ -272,8 +269,9 @@ class GymFamily:
                         reward=own_reward, terminates_when="ended")
 
     def probe_states(self) -> np.ndarray:
-        """A ValueError: an env outside the catalogue has the probe states :func:`~latent_envs.probes.profile_env`
-        measured (a run folder's ``probes.npy``), which are passed as ``states``."""
+        """A ValueError: an env outside the catalogue has the probe states that
+        :func:`~latent_envs.pretraining.probes.profile_env` measured (a run folder's ``probes.npy``),
+        which are passed as ``states``."""
         raise ValueError(f"{self.env_id} is outside the catalogue: pass the probe states profile_env measured "
                          "(states=)")
 
