@@ -97,6 +97,7 @@ def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
         return real_pretrain(*bound.args, **bound.kwargs)
 
     monkeypatch.setattr(optimize_module, "optimize", optimize)
+    monkeypatch.setattr(latent_envs, "optimize", optimize)
     monkeypatch.setattr(pretrain_module, "pretrain", pretrain)
     monkeypatch.setattr(latent_envs, "pretrain", pretrain)
     monkeypatch.setattr(latent_envs.pretraining.latent_space, "GRID_POINTS", {1: 8, 2: 6, 3: 4})
