@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium.error import ResetNeeded
 
 from .catalogue import TaskSpec, find_task, load_family
 from .rewards import Features, Reward, make_reward
@@ -63,6 +64,40 @@ def action_error(action: Any, space: Any) -> str:
     if shape != space.shape:
         return f"action must have shape {space.shape} (the action space {space}), got shape {shape}: {action!r}"
     return f"action must be finite, got {action!r}"
+
+
+class TaskEnv:
+    """The step every task env shares: check the action, advance the family's physics, score the
+    step's features with the task (one definition of reward and termination for the env and the
+    engine). A family's env provides :attr:`started`, :meth:`advance` and, where it checks more
+    than the action's shape, :meth:`check_action`; it lists ``TaskEnv`` before its Gymnasium base,
+    whose ``step`` it replaces."""
+
+    task: Task
+    action_space: Any
+
+    @property
+    def started(self) -> bool:
+        """Whether ``reset`` was called."""
+        raise NotImplementedError
+
+    def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
+        """Apply ``action``: the next observation and the step's features."""
+        raise NotImplementedError
+
+    def check_action(self, action: Any) -> np.ndarray:
+        """``action``, checked: a ValueError unless it has the action space's shape."""
+        if np.shape(action) != self.action_space.shape:
+            raise ValueError(action_error(action, self.action_space))
+        return action
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        action = self.check_action(action)
+        if not self.started:
+            raise ResetNeeded("call reset() before step()")
+        obs, features = self.advance(action)
+        reward, terminated = self.task.score(features)
+        return obs, float(reward), bool(terminated), False, features
 
 
 class Simulator(ABC):

@@ -8,9 +8,9 @@ task. :func:`latent_envs.pretraining.probes.profile_env` measures it, from the s
     family, probes = profile_env("Pendulum-v1", seed=0)
     policies = policy_family(family, "medium")        # an MLPPolicyFamily like any other
 
-Its episodes run through Gymnasium's own vector envs (:mod:`latent_envs.vector_rollout`), one
-batched policy forward per step for all sub-envs. Every env goes through :meth:`GymFamily.adapt`
-first: a ``Dict`` observation is flattened (``FlattenObservation``) and, unless the action box is
+Its episodes run through Gymnasium's own vector envs (:class:`VectorEnvSimulator`, a backend of
+the engine), one batched policy forward per step for all sub-envs. Every env goes through
+:func:`adapt` first: a ``Dict`` observation is flattened (``FlattenObservation``) and, unless the action box is
 already ``[-1, 1]``, actions are rescaled onto it (``RescaleAction``), so a policy acting in
 ``[-1, 1]`` drives any bounded ``Box`` action space.
 

@@ -13,9 +13,8 @@ from typing import Any
 
 import numpy as np
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
-from gymnasium.error import ResetNeeded
 
-from .base import Simulator, Slots, Task, action_error
+from .base import Simulator, Slots, Task, TaskEnv, action_error
 from .catalogue import load_family
 from .rewards import Features
 
@@ -62,7 +61,7 @@ def measure(position: np.ndarray, velocity: np.ndarray, action: np.ndarray, para
     }
 
 
-class MountainCarEnv(Continuous_MountainCarEnv):
+class MountainCarEnv(TaskEnv, Continuous_MountainCarEnv):
     """Mountain Car (continuous) with a behavioural task.
 
     ## Description
@@ -118,18 +117,22 @@ class MountainCarEnv(Continuous_MountainCarEnv):
         self.task = Task.from_id(task, FAMILY)
         self._params = dict(load_family(FAMILY).parameters)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    @property
+    def started(self) -> bool:
+        return self.state is not None
+
+    def check_action(self, action: Any) -> np.ndarray:
+        """``action`` as float32, a ValueError unless it is one finite push."""
         if type(action) is not np.ndarray or action.dtype is not _FLOAT32:
             action = np.asarray(action, dtype=np.float32)
         if action.shape != (1,) or action[0] != action[0]:
             raise ValueError(action_error(action, self.action_space))
-        if self.state is None:
-            raise ResetNeeded("call reset() before step()")
-        obs = super().step(action)[0]  # Gymnasium's physics; its reward and termination are replaced
+        return action
+
+    def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
+        obs = Continuous_MountainCarEnv.step(self, action)[0]  # Gymnasium's physics, without its reward
         position, velocity = obs.tolist()  # Python floats: the same values, scalar arithmetic
-        features = measure(position, velocity, action.item(), self._params)
-        reward, terminated = self.task.score(features)
-        return obs, float(reward), bool(terminated), False, features
+        return obs, measure(position, velocity, action.item(), self._params)
 
 
 class MountainCarSimulator(Simulator):

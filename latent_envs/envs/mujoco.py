@@ -21,9 +21,8 @@ import mujoco.batch
 import numpy as np
 from gymnasium import logger, spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
-from gymnasium.error import ResetNeeded
 
-from .base import Simulator, Slots, Task, action_error
+from .base import Simulator, Slots, Task, TaskEnv
 from .catalogue import load_family
 from .rewards import Features
 
@@ -96,7 +95,7 @@ class MujocoDefinition:
     control: ClassVar[Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None] = None
 
 
-class MujocoTaskEnv(MujocoDefinition):
+class MujocoTaskEnv(TaskEnv, MujocoDefinition):
     """Mixin that turns a Gymnasium MuJoCo env into a behavioural task env.
 
     Subclasses set ``family`` and implement :meth:`observe`, :meth:`measure`, and optionally
@@ -130,19 +129,18 @@ class MujocoTaskEnv(MujocoDefinition):
         self._memory = self.start_memory(self.data.qpos, self.data.qvel)
         return obs
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if np.shape(action) != self.action_space.shape:
-            raise ValueError(action_error(action, self.action_space))
-        if self._memory is None:
-            raise ResetNeeded("call reset() before step()")
+    @property
+    def started(self) -> bool:
+        return self._memory is not None
+
+    def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
         before = {"qpos": self.data.qpos.copy()}
         self.do_simulation(action, self.frame_skip)
         after = {name: getattr(self.data, name) for name in ("qpos", "qvel", *self.derived_fields)}
         features, self._memory = self.measure(before, after, self._memory, self._params)
-        reward, terminated = self.task.score(features)
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), float(reward), bool(terminated), False, features
+        return self._get_obs(), features
 
 
 class MujocoSimulator(Simulator):

@@ -12,9 +12,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces, utils
-from gymnasium.error import ResetNeeded
 
-from .base import Task, action_error
+from .base import Task, TaskEnv
 from .catalogue import load_family
 from .mujoco import Memory, MujocoDefinition, MujocoSimulator, State, check_render_kwargs, compiler_warnings
 from .rewards import Features
@@ -37,7 +36,7 @@ def maze_env(**kwargs: Any) -> gym.Env:
         return gym.make(load_family(FAMILY).base_env, **kwargs)
 
 
-class PointMazeTaskEnv(MujocoDefinition, gym.Env[np.ndarray, np.ndarray], utils.EzPickle):
+class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray], utils.EzPickle):
     """A force-actuated ball in Gymnasium-Robotics' U-maze, with a behavioural task.
 
     The maze (``PointMaze_UMaze-v3``, cells of size 1) is a U: the ball starts at the end of its
@@ -148,15 +147,14 @@ class PointMazeTaskEnv(MujocoDefinition, gym.Env[np.ndarray, np.ndarray], utils.
         self._started = True
         return self._get_obs(), {}
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if np.shape(action) != self.action_space.shape:
-            raise ValueError(action_error(action, self.action_space))
-        if not self._started:
-            raise ResetNeeded("call reset() before step()")
+    @property
+    def started(self) -> bool:
+        return self._started
+
+    def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
         self.maze.step(action)
         features, _ = self.measure({}, {"qpos": self.data.qpos, "qvel": self.data.qvel}, {}, self._params)
-        reward, terminated = self.task.score(features)
-        return self._get_obs(), float(reward), bool(terminated), False, features
+        return self._get_obs(), features
 
     def render(self) -> np.ndarray | None:
         return self.maze.render()
