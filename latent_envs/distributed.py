@@ -43,10 +43,10 @@ from tqdm.auto import tqdm
 
 from ._checks import MAX_SEED, check_integer
 from ._io import atomic_write, read_json, safe_name, writable_folder
-from .envs.catalogue import NAMESPACE, TaskSpec, find_task, user_tasks
+from .envs.catalogue import TaskSpec, find_task, names_task, user_tasks
 from .envs.family import Family, resolve_family
 from .latent.decoder import load_decoder
-from .optim.optimize import EVAL_SEED, OUTPUTS, _latent_id, _settings, optimize
+from .optim.optimize import EVAL_SEED, OUTPUTS, latent_ids, optimize, resolve_settings
 from .optim.settings import ALGOS, SETTINGS, SearchSettings
 from .pretraining.dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .pretraining.probes import probe_states
@@ -321,7 +321,7 @@ class GridRun:
 
     def __post_init__(self) -> None:
         try:
-            object.__setattr__(self, "env_id", _latent_id(self.env_id)[0])  # one spelling: the latent id
+            object.__setattr__(self, "env_id", latent_ids(self.env_id)[0])  # one spelling: the latent id
         except ValueError:
             if self.decoder is None:  # any other env needs the decoder pretrain --env made for it
                 raise
@@ -336,7 +336,7 @@ class GridRun:
     def name(self) -> str:
         """Its folder in the grid: ``<Task>[-<decoder>]-<search>-seed<seed>``, the search being
         the settings' name, the algorithm's, or both (``cma``, ``paper``, ``pgpe-paper``)."""
-        task = _latent_id(self.env_id)[1] if self.env_id.startswith(NAMESPACE) else self.env_id
+        task = latent_ids(self.env_id)[1] if names_task(self.env_id) else self.env_id
         decoder = ""
         if self.decoder is not None:
             path = Path(self.decoder)
@@ -471,11 +471,11 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
 def _run_settings(run: GridRun) -> SearchSettings:
     """The search settings ``run`` runs with now: its settings' name resolved for its task (or for
     its decoder's env outside the catalogue), with its ``algo``, ``generations`` and ``warm_start``."""
-    if run.env_id.startswith(NAMESPACE):
-        task: Any = find_task(_latent_id(run.env_id)[1])
+    if names_task(run.env_id):
+        task: Any = find_task(latent_ids(run.env_id)[1])
     else:
         task = load_decoder(_absolute(run.decoder)).family.spec
-    return _settings(run.settings, task, run.algo, run.generations, run.warm_start)
+    return resolve_settings(run.settings, task, run.algo, run.generations, run.warm_start)
 
 
 def _absolute(decoder: str | None) -> str | None:

@@ -81,8 +81,9 @@ class OptimizeResult:
         return float(self.final_returns.mean())
 
 
-def _latent_id(env_id: str) -> tuple[str, str]:
-    """``(latent id, task id)`` of a latent id, or of a plain task id (taken as its twin)."""
+def latent_ids(env_id: str) -> tuple[str, str]:
+    """``(latent id, task id)`` of a latent id, or of a plain task id (taken as its twin); a ValueError
+    naming ``list_tasks(latent=True)`` for any other id."""
     try:
         task = find_task(parse_task_id(env_id)[0])
     except ValueError:
@@ -138,7 +139,7 @@ def optimize(
     loaded = load_decoder(decoder) if decoder is not None else None
     task: SearchSource
     if loaded is None or names_task(env_id):  # a task, through its latent twin
-        latent_id, task_id = _latent_id(env_id)
+        latent_id, task_id = latent_ids(env_id)
         task = find_task(task_id)
         kwargs = {} if decoder is None else {"decoder": decoder}
         threshold = success_threshold(task_id)
@@ -155,7 +156,7 @@ def optimize(
 
     def make_env() -> gym.Env:
         return spec.make_env(task_id, render_mode="rgb_array")
-    settings = _settings(settings, task, algo, generations, warm_start)
+    settings = resolve_settings(settings, task, algo, generations, warm_start)
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
@@ -219,9 +220,10 @@ def optimize(
     return result
 
 
-def _settings(settings: SettingsName | SearchSettings, task: Any, algo: str | None, generations: int | None,
-              warm_start: int | None) -> SearchSettings:
-    """``settings`` (a name: the task's) with the arguments that change them."""
+def resolve_settings(settings: SettingsName | SearchSettings, task: Any, algo: str | None = None,
+                     generations: int | None = None, warm_start: int | None = None) -> SearchSettings:
+    """The search settings of ``task`` (a ``TaskSpec``, or a Gymnasium env's family): ``settings`` (a name:
+    the task's) with the arguments that change them."""
     base = settings if isinstance(settings, SearchSettings) else search_settings(task, settings)
     changes: dict[str, Any] = {}
     if algo is not None:
