@@ -115,6 +115,9 @@ def test_a_pickled_task_registers_itself_in_a_fresh_process(tasks):
     ("test/HopperBackUpright-v0", {"reward": {"kind": "feature", "feature": "x_velocity"}},
      "already registered with another definition"),
     ("test/HopperX-v0", {"terminates_when": 3}, "terminates_when must name a boolean feature"),
+    ("test/HopperX-v0", {"terminates_when": "fallen"}, "its features: x_velocity, z, unhealthy"),
+    ("test/HopperX-v0", {"reward": {"kind": "square", "feature": "pitch"}},
+     "hopper has no feature 'pitch'; its features: x_velocity, z, unhealthy"),
 ])
 def test_bad_task_definitions_are_refused_by_name(task_id, kwargs, message, tasks):
     back = tasks[0]
@@ -194,3 +197,12 @@ def test_a_malformed_task_file_is_one_line_naming_it(tmp_path, capsys, content, 
     assert main(["tasks", "--task-file", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and message in err, err
+
+
+def test_a_latent_twin_keeps_its_task(tasks):
+    with pytest.raises(ValueError, match="latent twin of latent_envs/HopperJump-v0 runs that task"):
+        gym.make("latent_envs/LatentHopperJump-v0", env=tasks[0].env_id)
+    with pytest.raises(ValueError, match="latent twin of latent_envs/HopperJump-v0 runs that task"):
+        gym.make_vec("latent_envs/LatentHopperJump-v0", num_envs=2, env=tasks[0].env_id)
+    env = gym.make("latent_envs/Latent-v0", env=tasks[0].env_id, decoder="hopper-medium-8d")  # the way to do it
+    assert env.unwrapped.step(np.zeros(8, np.float32))[4]["task_returns"]

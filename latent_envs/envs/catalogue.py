@@ -157,6 +157,10 @@ class FamilySpec:
         """``gym.make`` of its task ``env_id`` (``"HopperJump-v0"`` or ``"latent_envs/HopperJump-v0"``)."""
         return gym.make(self.find_tasks([env_id])[0].env_id, **kwargs)
 
+    def feature_names(self) -> tuple[str, ...]:
+        """The names of the features its tasks' rewards and terminations read (a step's ``info``)."""
+        return _feature_names(self.name)
+
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` as it is: its policies see its task envs' observations and act in their ``[-1, 1]``
         boxes."""
@@ -175,6 +179,18 @@ def _check_vectorization(family: str, vectorization: str) -> None:
     if vectorization != "sync":
         raise ValueError(f"{family} steps in one batched simulator: vectorization {vectorization!r} is for Gymnasium "
                          "envs outside the catalogue (sync or async sub-envs)")
+
+
+@functools.cache
+def _feature_names(name: str) -> tuple[str, ...]:
+    """What one step of the family's env measures, in its order."""
+    family = load_family(name)
+    env = family.make_env(next(iter(family.tasks)))
+    try:
+        env.reset(seed=0)
+        return tuple(env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[4])
+    finally:
+        env.close()
 
 
 @functools.cache
@@ -310,11 +326,15 @@ def register_task(
         raise ValueError(f"a task of your own needs an id NS/Name-vN in a namespace of your own (not {NAMESPACE}), "
                          f"its name not starting with 'Latent' (the twin's prefix), got {task_id!r}")
     entry = load_family(family)
+    names = entry.feature_names()
     if not callable(reward):
-        make_reward(reward)  # a ValueError for an unknown kind or bounds
+        feature = getattr(make_reward(reward), "feature", None)  # a ValueError for an unknown kind or bounds
+        if feature is not None and feature not in names:
+            raise ValueError(f"{family} has no feature {feature!r}; its features: {', '.join(names)}")
         reward = MappingProxyType(dict(reward))
-    if terminates_when is not None and not isinstance(terminates_when, str):
-        raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}")
+    if terminates_when is not None and terminates_when not in names:
+        raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}; its "
+                         f"features: {', '.join(names)}")
     if reward_threshold is not None:
         check_number("reward_threshold", reward_threshold, low=-math.inf, high=math.inf)
     for name, value, kind in (("description", description, str), ("search", search, Mapping),
@@ -385,7 +405,8 @@ def register_with_gymnasium(task: TaskSpec) -> None:
     if task.latent_env_id not in gym.registry:
         gym.register(id=task.latent_env_id, entry_point="latent_envs.latent.latent_env:LatentActionEnv",
                      vector_entry_point="latent_envs.latent.latent_env:LatentVectorEnv",
-                     kwargs={"env": task.env_id, "decoder": task.decoder or family.latent_decoder},
+                     kwargs={"env": task.env_id, "decoder": task.decoder or family.latent_decoder,
+                             "twin_of": task.env_id},
                      reward_threshold=task.reward_threshold)  # the reward is a mean return of the task
 
 

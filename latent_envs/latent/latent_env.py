@@ -85,7 +85,7 @@ from gymnasium.wrappers import TimeLimit
 
 from .._checks import check_integer
 from ..device import Device, resolve_device
-from ..envs import Task
+from ..envs import LATENT_ID, Task
 from ..envs.catalogue import find_task, load_family, names_task
 from ..envs.gym_family import import_env_module
 from ..rollout.engine import Evaluation, evaluate
@@ -111,6 +111,17 @@ def _decoder(decoder: DecoderLike) -> tuple[Decoder, str | None]:
     """The decoder ``decoder`` names, and its bundled name if it is one (it then pickles by name)."""
     named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
     return load_decoder(decoder), (decoder if named else None)
+
+
+def _check_twin(env: Any, twin_of: str | None) -> None:
+    """A ValueError if a task's latent twin (registered with ``twin_of``, its task's id) is made with
+    another ``env``: a task id never changes meaning."""
+    if twin_of is None:
+        return
+    named = env if isinstance(env, str) else getattr(getattr(env, "spec", None), "id", None)
+    if not (isinstance(named, str) and names_task(named) and find_task(named).env_id == twin_of):
+        raise ValueError(f"the latent twin of {twin_of} runs that task, not {env!r}: for another env make "
+                         f"{LATENT_ID} (env=..., decoder=...) or LatentActionEnv(env, decoder)")
 
 
 def _has_time_limit(env: gym.Env) -> bool:
@@ -212,6 +223,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         episodes: episodes per evaluation; the reward is their mean return.
         normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
         render_mode: ``None``, ``"rgb_array"`` or ``"rgb_array_list"``.
+        twin_of: set by a task's latent twin's registration (its task's id): ``env`` may not be
+            another (a task id never changes meaning).
 
     See :mod:`latent_envs.latent.latent_env` for the spaces, seeding, rendering and info.
     """
@@ -219,7 +232,8 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": list(RENDER_MODES)}
 
     def __init__(self, env: gym.Env | str, decoder: DecoderLike, episodes: int = 1, normalize_action: bool = True,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, *, twin_of: str | None = None):
+        _check_twin(env, twin_of)
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
         own_env = isinstance(env, str)
@@ -356,8 +370,9 @@ class LatentVectorEnv(VectorEnv):
 
     def __init__(
         self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True,
-        render_mode: str | None = None, device: Device = "cpu",
+        render_mode: str | None = None, device: Device = "cpu", *, twin_of: str | None = None,
     ):
+        _check_twin(env, twin_of)
         check_integer("num_envs", num_envs)
         if not isinstance(env, str):
             raise TypeError(f"env must be a task id such as 'latent_envs/HopperJump-v0', got {type(env).__name__}")
