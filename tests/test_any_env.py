@@ -199,3 +199,15 @@ def test_the_vector_form_equals_separate_single_envs(run):
     actions = np.random.default_rng(0).uniform(-1, 1, (2, n, 2)).astype(np.float32)
     for a in actions:
         np.testing.assert_array_equal(fast.step(a)[1], slow.step(a)[1])
+
+
+def test_a_gymnasium_robotics_env_pretrains_without_naming_its_package(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(latent_envs.pretraining.probes, "PROFILE_EPISODES", 1)
+    monkeypatch.setattr(latent_envs.pretraining.probes, "PROBE_POLICIES", 2)
+    out = tmp_path / "maze"
+    assert main(["pretrain", "--env", "PointMaze_Medium-v3", "--size", "small", "--n", "40", "--epochs", "1",
+                 "--latent-dim", "2", "--out", str(out), "--quiet"]) in (0, None)
+    decoder = latent_envs.load_decoder(out)
+    assert decoder.family.family == "PointMaze_Medium-v3" and decoder.family.observation_dim == 8  # a flat Dict
+    env = gym.make("latent_envs/Latent-v0", env="PointMaze_Medium-v3", decoder=decoder)
+    assert np.isfinite(env.unwrapped.step(np.zeros(2, np.float32))[1])
