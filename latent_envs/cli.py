@@ -16,6 +16,7 @@ import numpy as np
 
 from ._checks import MAX_SEED, check_integer
 from .envs.catalogue import FAMILY_NAMES, register_task_file
+from .envs.gym_family import import_gym_packages
 
 if TYPE_CHECKING:
     import torch
@@ -192,7 +193,7 @@ def _grid(args: argparse.Namespace) -> int:
                 generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start,
                 settings=args.settings)
     outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
-                        progress=not args.quiet)
+                        progress=not args.quiet, gym_packages=args.gym_packages)
     print(f"{'run':<48}{'status':>10}{'final return':>14}")
     for o in outcomes:
         score = f"{o.summary['final_return_mean']:.2f}" if o.summary else "-"
@@ -391,17 +392,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _import_gym_packages(modules: Sequence[str]) -> None:
-    """Import the user's env modules (``--gym-packages``), which register their envs with Gymnasium."""
-    import importlib
-
-    for module in modules:
-        try:
-            importlib.import_module(module)
-        except ImportError as error:
-            raise ValueError(f"--gym-packages {module}: cannot import it ({error})") from None
-
-
 #: set by SIGTERM, which then stops the command as Ctrl-C does (Ray turns any other exception a
 #: signal handler raises while it waits into a KeyboardInterrupt of its own, or drops it)
 _TERMINATED = threading.Event()
@@ -419,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _TERMINATED.clear()  # SIGTERM ends the command as Ctrl-C does: locks released, a local Ray shut down
         signal.signal(signal.SIGTERM, _terminate)
     try:
-        _import_gym_packages(args.gym_packages)
+        import_gym_packages(args.gym_packages)
         for path in args.task_file:
             register_task_file(path)
         return args.run(args)

@@ -45,6 +45,7 @@ from ._checks import MAX_SEED, check_integer
 from ._io import atomic_write, read_json, safe_name, writable_folder
 from .envs.catalogue import TaskSpec, find_task, names_task, user_tasks
 from .envs.family import Family, resolve_family
+from .envs.gym_family import import_gym_packages
 from .latent.decoder import load_decoder
 from .optim.optimize import EVAL_SEED, OUTPUTS, latent_ids, optimize, resolve_settings
 from .optim.settings import ALGOS, SETTINGS, SearchSettings
@@ -393,9 +394,11 @@ def run_grid(
     num_cpus: int | None = None,
     overwrite: bool = False,
     progress: bool | None = None,
+    gym_packages: Sequence[str] = (),
 ) -> list[RunOutcome]:
     """Run every one of ``runs`` not yet finished in ``out``, one Ray task each, into
-    ``out/<run.name>``; return what happened to each, in order.
+    ``out/<run.name>``; return what happened to each, in order. ``gym_packages``: the modules that
+    register the runs' envs outside the catalogue, imported by each worker first (``--gym-packages``).
 
     A run's folder holds its settings (``run.json``, written first) and the outputs of
     :func:`~latent_envs.optim.optimize.optimize`; it is finished when all of them are there. An
@@ -426,7 +429,8 @@ def run_grid(
         task = _remote(_optimize_run)
         ids = {runs[i].env_id for i in todo}  # the user's tasks that run travel by value and register in the workers
         user = tuple(t for t in user_tasks() if t.latent_env_id in ids)
-        refs = [task.remote(runs[i], _absolute(runs[i].decoder), str(folders[i]), user) for i in todo]
+        packages = tuple(gym_packages)
+        refs = [task.remote(runs[i], _absolute(runs[i].decoder), str(folders[i]), user, packages) for i in todo]
         for j in _as_completed(ray, refs, progress, f"grid of {len(runs)} runs on Ray", "run"):
             i = todo[j]
             try:
@@ -483,10 +487,12 @@ def _absolute(decoder: str | None) -> str | None:
     return str(Path(decoder).resolve()) if decoder is not None and Path(decoder).exists() else decoder
 
 
-def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[TaskSpec, ...] = ()) -> dict[str, Any]:
+def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[TaskSpec, ...] = (),
+                  packages: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run ``run`` (with ``decoder``) into ``folder``; its summary. ``user``: the driver's tasks of
-    the user's own, registered here by their unpickling."""
+    the user's own, registered here by their unpickling; ``packages``: env modules to import first."""
     torch.set_num_threads(1)
+    import_gym_packages(packages)
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
              curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start,

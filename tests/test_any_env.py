@@ -1,6 +1,10 @@
 """Any Gymnasium env: profiling, rollouts through vector envs, the pipeline and the latent env."""
 
+import json
+import os
 import pickle
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -211,3 +215,62 @@ def test_a_gymnasium_robotics_env_pretrains_without_naming_its_package(tmp_path,
     assert decoder.family.family == "PointMaze_Medium-v3" and decoder.family.observation_dim == 8  # a flat Dict
     env = gym.make("latent_envs/Latent-v0", env="PointMaze_Medium-v3", decoder=decoder)
     assert np.isfinite(env.unwrapped.step(np.zeros(2, np.float32))[1])
+
+
+USER_ENV_MODULE = '''
+"""A user's own env module: a point pushed toward (1, 1)."""
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class PointGoal(gym.Env):
+    def __init__(self):
+        self.observation_space = spaces.Box(-5.0, 5.0, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = self.np_random.uniform(-1.0, 1.0, 2)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = np.clip(self.x + 0.1 * np.asarray(action, dtype=np.float64), -5.0, 5.0)
+        return self.x.copy(), float(-np.abs(self.x - 1.0).sum()), False, False, {}
+
+
+gym.register("mypoint/PointGoal-v0", entry_point=PointGoal, max_episode_steps=50)
+'''
+
+
+def test_a_users_env_module_goes_through_every_command_by_gym_packages(tmp_path):
+    (tmp_path / "mypoint.py").write_text(USER_ENV_MODULE)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+
+    def cli(*args):
+        proc = subprocess.run([sys.executable, "-m", "latent_envs", *args, "--gym-packages", "mypoint", "--quiet"],
+                              cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout
+
+    cli("pretrain", "--env", "mypoint/PointGoal-v0", "--size", "small", "--n", "60", "--epochs", "1",
+        "--latent-dim", "2", "--out", "run")
+    assert "mypoint/PointGoal-v0" in cli("evaluate", "run")
+    assert (tmp_path / "run" / "plots" / "mypoint_PointGoal.png").stat().st_size > 0
+    search = ("--generations", "2", "--warm-start", "4", "--final-episodes", "2")
+    cli("optimize", "mypoint/PointGoal-v0", "--decoder", "run", *search, "--out", "opt")
+    alone = json.loads((tmp_path / "opt" / "summary.json").read_text())["final_return_mean"]
+    grid = cli("grid", "--tasks", "mypoint/PointGoal-v0", "--decoder", "run", "--algorithms", "cma", "--seeds", "0",
+               *search, "--out", "grid", "--num-cpus", "1")
+    assert "finished" in grid and f"{alone:.2f}" in grid  # the same run, in a Ray worker
+    proc = subprocess.run([sys.executable, "-c", """if True:
+        import gymnasium as gym, numpy as np, mypoint, latent_envs
+        single = latent_envs.LatentActionEnv(gym.make("mypoint/PointGoal-v0"), "run")
+        single.reset(seed=0)
+        envs = gym.make_vec("latent_envs/Latent-v0", num_envs=2, env="mypoint/PointGoal-v0", decoder="run")
+        envs.reset(seed=0)
+        print(single.step(np.zeros(2, np.float32))[1], envs.step(np.zeros((2, 2), np.float32))[1][0])
+        """], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    one, batched = map(float, proc.stdout.split())
+    assert one == batched  # the same code, the same first episode seed: the loop and the engine agree

@@ -92,6 +92,16 @@ def import_env_module(env_id: str) -> str:
     return plain
 
 
+def import_gym_packages(modules: Sequence[str]) -> None:
+    """Import the user's env modules (``--gym-packages``), which register their envs with Gymnasium; a
+    ValueError naming one that does not import."""
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            raise ValueError(f"--gym-packages {module}: cannot import it ({error})") from None
+
+
 def registered_id(env_id: str, module: str | None = None) -> str:
     """``env_id``, a plain Gymnasium id, once it is registered (Gymnasium-Robotics' ids are, on
     first use); a ValueError that says which module to import if it is not."""
