@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from ._version import __version__
 from .envs import register_tasks
-from .envs.catalogue import FAMILY_NAMES, all_tasks, find_task, load_family, register_task
+from .envs.catalogue import FAMILY_NAMES, all_tasks, find_task, load_family
+from .envs.registration import register_task
 from .latent.decoder import Decoder, list_pretrained, load_decoder
 from .latent.latent_env import LatentActionEnv, LatentVectorEnv
 from .optim.optimize import OptimizeResult, optimize

@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._checks import MAX_SEED, check_integer
-from .envs.catalogue import FAMILY_NAMES, register_task_file
+from .envs.catalogue import FAMILY_NAMES
 from .envs.gym_family import import_gym_packages
+from .envs.registration import register_task_file
 
 if TYPE_CHECKING:
     import torch

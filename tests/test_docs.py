@@ -185,3 +185,13 @@ def test_the_example_catalogue_entry_of_adding_a_family_loads():
     family = family_from_json(json.loads(entry))
     assert family.name == "swimmer" and family.observation_dim == 8 and family.task_ids == ("SwimmerForward-v0",)
     assert family.tasks["SwimmerForward-v0"].search["algo"] == "cma"
+
+
+@pytest.mark.parametrize("family", latent_envs.FAMILY_NAMES)
+def test_the_features_table_lists_what_each_family_measures(family):
+    text = (ROOT / "docs/tasks.md").read_text()
+    (row,) = [line for line in text.splitlines() if line.startswith(f"| {family} |")]
+    _, features, joints, _ = row.split("|")[1:]
+    listed = set(re.findall(r"`(\w+)`", features))
+    listed |= {f"{joint}_{kind}" for joint in re.findall(r"`(\w+)`", joints) for kind in ("pos", "vel")}
+    assert listed == set(latent_envs.load_family(family).feature_names())

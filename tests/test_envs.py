@@ -147,3 +147,23 @@ def test_replay_without_no_grad_is_exact_too(medium_policies):
             obs, r, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).detach().numpy())
             total, done = total + r, terminated or truncated
         assert result.returns["HalfCheetahForward-v0"][i, 0] == total
+
+
+@pytest.mark.parametrize("family", [f for f in FAMILIES if f != "mountaincar"])
+def test_mujoco_features_read_the_joints_and_the_torso_from_mujoco(family):
+    """Every hinge and slide joint by name, the torso's height and pitch, the fingertip: MuJoCo's values."""
+    env = latent_envs.load_family(family).make_env(latent_envs.load_family(family).task_ids[0]).unwrapped
+    env.reset(seed=3)
+    for _ in range(5):
+        *_, info = env.step(env.action_space.sample())
+    model, data = env.model, env.data
+    for j in range(model.njnt):
+        name = model.joint(j).name
+        assert info[f"{name}_pos"] == data.qpos[model.jnt_qposadr[j]], name
+        assert info[f"{name}_vel"] == data.qvel[model.jnt_dofadr[j]], name
+    torso = {"hopper": "torso", "halfcheetah": "torso"}.get(family)
+    if torso is not None:  # the body's origin after the step: its model position moved by the root joints
+        height = model.body(torso).pos[2] + data.qpos[1] - model.qpos0[1]
+        assert info["z"] == pytest.approx(height) and info["pitch"] == data.qpos[2]
+    if family == "reacher":  # where Gymnasium's Reacher reads the fingertip
+        assert (info["fingertip_x"], info["fingertip_y"]) == tuple(env.get_body_com("fingertip")[:2])

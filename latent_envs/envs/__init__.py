@@ -14,7 +14,8 @@ from typing import Protocol, cast
 import gymnasium as gym
 
 from .base import Simulator, Task
-from .catalogue import FAMILY_NAMES, load_family, register_with_gymnasium
+from .catalogue import FAMILY_NAMES, load_family
+from .registration import register_with_gymnasium
 
 
 class FamilyModule(Protocol):

@@ -9,19 +9,16 @@ terminations, the default learning rate of its autoencoder and, per task, a rewa
 The reward and termination *code* lives once in :mod:`latent_envs.envs.rewards` and the family
 modules; the catalogue only names and parameterises it.
 
-Tasks of the user's own (:func:`register_task`) join the catalogue at run time, on any of its
-families, under an id of the user's namespace (``"my/HopperBackUpright-v0"``, latent twin
+Tasks of the user's own (:mod:`latent_envs.envs.registration`) join the catalogue at run time, under
+an id of the user's namespace (``"my/HopperBackUpright-v0"``, latent twin
 ``"my/LatentHopperBackUpright-v0"``); they run wherever a catalogue task runs.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import importlib
 import json
-import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -30,9 +27,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-
-from .._checks import check_number
-from .rewards import make_reward
 
 NAMESPACE = "latent_envs"
 #: every family of the catalogue: one ``tasks/<name>.json`` each, in alphabetical order
@@ -74,14 +68,7 @@ class TaskSpec:
         return load_family(self.family).pgpe
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        """Pickle (and copy) by reference: the catalogue entry of the same id; a user's task by
-        value, registered again where it is unpickled (a Ray worker, a subprocess)."""
-        if self.id in _USER_TASKS:
-            fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-            fields["search"] = dict(fields["search"])
-            if isinstance(fields["reward"], Mapping):
-                fields["reward"] = dict(fields["reward"])
-            return _restore_task, (fields,)
+        """Pickle (and copy) by reference: the catalogue entry of the same id."""
         return find_task, (_catalogue_id(self, find_task, self.id),)
 
 
@@ -290,124 +277,13 @@ def all_tasks() -> dict[str, TaskSpec]:
     return {**{tid: task for fam in FAMILY_NAMES for tid, task in load_family(fam).tasks.items()}, **_USER_TASKS}
 
 
-#: tasks of the user's own code (:func:`register_task`), by id
+#: tasks of the user's own code (:func:`latent_envs.envs.registration.register_task`), by id
 _USER_TASKS: dict[str, TaskSpec] = {}
 
 
-def register_task(
-    task_id: str,
-    family: str,
-    reward: Mapping[str, Any] | Callable[..., Any],
-    terminates_when: str | None = None,
-    reward_threshold: float | None = None,
-    description: str = "",
-    search: Mapping[str, Any] | None = None,
-    decoder: str | None = None,
-) -> TaskSpec:
-    """Add a task of your own to a catalogue ``family`` and register it with Gymnasium as
-    ``task_id`` (``"NS/Name-vN"``, a namespace of your own) and its latent twin
-    ``"NS/LatentName-vN"`` (on ``decoder``, default the family's bundled one).
-
-    ``reward`` is a catalogue reward entry (``{"kind": "indicator", "feature": "x_velocity",
-    "below": -0.2}``, see :mod:`latent_envs.envs.rewards`) or a function ``reward(features,
-    terminated)`` of the family's named features, written with array arithmetic so that it scores
-    one step and a batch of thousands alike; ``terminates_when`` names a boolean feature that ends
-    the episode (``None``: the time limit only); ``search`` overrides entries of the family's
-    default search of the latent twin. Registering the same definition again does nothing; a
-    task id never changes meaning.
-    """
-    from gymnasium.envs.registration import parse_env_id
-
-    try:
-        namespace, name, version = parse_env_id(task_id)
-    except Exception:  # gymnasium.error.Error: not an id at all
-        raise ValueError(f"{task_id!r} is not a Gymnasium id such as 'my/HopperBackUpright-v0'") from None
-    if namespace in (None, NAMESPACE) or version is None or name.startswith("Latent"):
-        raise ValueError(f"a task of your own needs an id NS/Name-vN in a namespace of your own (not {NAMESPACE}), "
-                         f"its name not starting with 'Latent' (the twin's prefix), got {task_id!r}")
-    entry = load_family(family)
-    names = entry.feature_names()
-    if not callable(reward):
-        feature = getattr(make_reward(reward), "feature", None)  # a ValueError for an unknown kind or bounds
-        if feature is not None and feature not in names:
-            raise ValueError(f"{family} has no feature {feature!r}; its features: {', '.join(names)}")
-        reward = MappingProxyType(dict(reward))
-    if terminates_when is not None and terminates_when not in names:
-        raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}; its "
-                         f"features: {', '.join(names)}")
-    if reward_threshold is not None:
-        check_number("reward_threshold", reward_threshold, low=-math.inf, high=math.inf)
-    for name, value, kind in (("description", description, str), ("search", search, Mapping),
-                              ("decoder", decoder, str)):
-        if value is not None and not isinstance(value, kind):
-            raise ValueError(f"{name} must be a {kind.__name__}, got {value!r}")
-    spec = TaskSpec(id=task_id, family=family, description=description, reward=reward,
-                    terminates_when=terminates_when, reward_threshold=reward_threshold,
-                    search=MappingProxyType({**entry.search, **(search or {})}), decoder=decoder)
-    old = _USER_TASKS.get(task_id)
-    if old is not None:
-        if old != spec:
-            raise ValueError(f"task {task_id} is already registered with another definition")
-        return old
-    taken = (spec.env_id, spec.latent_env_id)
-    if any(i in gym.registry for i in taken):
-        raise ValueError(f"{' or '.join(i for i in taken if i in gym.registry)} is already a registered Gymnasium id")
-    _USER_TASKS[task_id] = spec
-    register_with_gymnasium(spec)
-    return spec
-
-
-#: what a task entry of a task file may hold (its reward an entry: a file holds no code)
-_TASK_FILE_KEYS = ("family", "reward", "terminates_when", "reward_threshold", "description", "search", "decoder")
-
-
-def register_task_file(path: str | os.PathLike) -> tuple[TaskSpec, ...]:
-    """Register the tasks of a JSON file ``{"tasks": {"NS/Name-vN": {"family": ..., "reward":
-    {...}, ...}}}`` (the arguments of :func:`register_task`, the reward a catalogue entry); a
-    ValueError naming the file and the task if one is malformed."""
-    from .._io import read_json
-
-    data = read_json(path, "task file")
-    if not isinstance(data, dict) or not isinstance(data.get("tasks"), dict) or set(data) != {"tasks"}:
-        raise ValueError(f'{path}: a task file is {{"tasks": {{"NS/Name-vN": {{"family": ..., "reward": ...}}}}}}')
-    specs = []
-    for task_id, entry in data["tasks"].items():
-        if not isinstance(entry, dict) or not {"family", "reward"} <= set(entry) <= set(_TASK_FILE_KEYS) or not (
-                isinstance(entry["reward"], dict)):
-            raise ValueError(f"{path}: task {task_id!r} must be an object with family and reward (an object) and "
-                             f"at most {', '.join(_TASK_FILE_KEYS)}")
-        try:
-            specs.append(register_task(task_id, **entry))
-        except (TypeError, ValueError, KeyError) as error:
-            raise ValueError(f"{path}: task {task_id!r}: {error}") from None
-    return tuple(specs)
-
-
 def user_tasks() -> tuple[TaskSpec, ...]:
-    """The tasks registered with :func:`register_task`, in order."""
+    """The tasks registered with :func:`~latent_envs.envs.registration.register_task`, in order."""
     return tuple(_USER_TASKS.values())
-
-
-def _restore_task(fields: dict[str, Any]) -> TaskSpec:
-    """A user's task unpickled: registered here, unless it already is (a worker that unpickled
-    it before holds it, its reward function a copy of the same)."""
-    if fields["id"] in _USER_TASKS:
-        return _USER_TASKS[fields["id"]]
-    return register_task(fields.pop("id"), fields.pop("family"), **fields)
-
-
-def register_with_gymnasium(task: TaskSpec) -> None:
-    """Register ``task`` as its Gymnasium id (its family's env class) and its latent twin."""
-    family = load_family(task.family)
-    if task.env_id not in gym.registry:
-        gym.register(id=task.env_id, entry_point=f"{family.module}:ENV", kwargs={"task": task.id},
-                     max_episode_steps=family.max_episode_steps, reward_threshold=task.reward_threshold)
-    if task.latent_env_id not in gym.registry:
-        gym.register(id=task.latent_env_id, entry_point="latent_envs.latent.latent_env:LatentActionEnv",
-                     vector_entry_point="latent_envs.latent.latent_env:LatentVectorEnv",
-                     kwargs={"env": task.env_id, "decoder": task.decoder or family.latent_decoder,
-                             "twin_of": task.env_id},
-                     reward_threshold=task.reward_threshold)  # the reward is a mean return of the task
 
 
 def parse_task_id(env_id: str) -> tuple[str, bool]:

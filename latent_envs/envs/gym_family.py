@@ -42,13 +42,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium import spaces
+from gymnasium import spaces, utils
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation, RescaleAction
 
 from .._checks import check_integer, check_number
-from .base import Simulator, Slots
-from .catalogue import TaskSpec
+from .base import Simulator, Slots, Task
+from .catalogue import TaskSpec, find_task, user_tasks
 from .rewards import Features
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
@@ -159,9 +159,74 @@ def adapt(env: gym.Env) -> gym.Env:
 NUM_ENVS: Mapping[str, int] = MappingProxyType({"sync": 64, "async": 2})
 
 
+def env_features(observation: Any, reward: Any, terminated: Any, truncated: Any, info: Mapping[str, Any]) -> Features:
+    """A Gymnasium env's step as the features its tasks read: every number of ``info`` by its key,
+    ``reward`` (the env's own), ``terminated`` (by the env), ``ended`` (terminated or truncated)
+    and ``observation`` (as the policies see it). One step's scalars, or a vector env's ``(n,)``
+    arrays (its info's ``_key`` masks left out)."""
+    if np.ndim(reward):
+        numbers = {k: v for k, v in info.items() if not k.startswith("_") and isinstance(v, np.ndarray)
+                   and v.shape == np.shape(reward) and v.dtype.kind in "biuf"}
+    else:
+        numbers = {k: v for k, v in info.items() if isinstance(v, (bool, int, float, np.bool_, np.number))}
+    return {**numbers, "reward": reward, "terminated": terminated, "ended": terminated | truncated,
+            "observation": observation}
+
+
+@functools.cache
+def env_feature_names(env_id: str) -> tuple[str, ...]:
+    """The features (:func:`env_features`) of one step of ``env_id``, an env outside the catalogue."""
+    with contextlib.closing(adapt(gym.make(env_id))) as env:
+        env.reset(seed=0)
+        return tuple(env_features(*env.step(np.zeros(env.action_space.shape, env.action_space.dtype))))
+
+
+class GymTaskEnv(gym.Env, utils.EzPickle):
+    """An env outside the catalogue (:func:`adapt`-ed) scored by a task of the user's own:
+    ``gym.make`` of such a task makes one. Each step's :func:`env_features` are its ``info`` and
+    the task's reward of them its reward; the env ends its episodes (``kwargs``: the env's)."""
+
+    def __init__(self, task: str | TaskSpec, **kwargs: Any):
+        spec = find_task(task) if isinstance(task, str) else task
+        self.task = Task.of(spec)
+        self.env = adapt(gym.make(registered_id(spec.family), **kwargs))
+        utils.EzPickle.__init__(self, spec, **kwargs)  # a user's task pickles by value
+        self.observation_space, self.action_space = self.env.observation_space, self.env.action_space
+        self.metadata, self.render_mode = self.env.metadata, self.env.render_mode
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        features = env_features(obs, reward, terminated, truncated, info)
+        return obs, float(self.task.reward(features, features["ended"])), terminated, truncated, features
+
+    def render(self) -> Any:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
 def own_reward(features: Features, terminated: np.ndarray) -> np.ndarray:
     """The reward of an env's own task: the env's."""
     return features["reward"]
+
+
+@dataclass(frozen=True)
+class EnvTaskSpec(TaskSpec):
+    """An env's own task, named by the env id: the env's reward until the env ends its episode."""
+
+    @classmethod
+    def of(cls, env_id: str) -> EnvTaskSpec:
+        return cls(id=env_id, family=env_id, description=f"{env_id}'s own reward", reward=own_reward,
+                   terminates_when="ended")
+
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        """Pickle (and copy) as its env id."""
+        return EnvTaskSpec.of, (self.id,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,8 +292,9 @@ class GymFamily:
 
     @property
     def task_ids(self) -> tuple[str, ...]:
-        """Its one task: the env's own reward, named by the env id."""
-        return (self.env_id,)
+        """Its own task, the env's reward, named by the env id; then the user's own tasks on the env
+        (:func:`~latent_envs.envs.registration.register_task`)."""
+        return (self.env_id, *(t.id for t in user_tasks() if t.family == self.env_id))
 
     @property
     def id(self) -> str:
@@ -245,14 +311,16 @@ class GymFamily:
         return env_id
 
     def make_env(self, env_id: str | None = None, **kwargs: Any) -> gym.Env:
-        """``gym.make(env_id, **kwargs)`` of its env, :func:`adapt`-ed (``env_id``: its own, the default)."""
-        self.find_tasks([self.env_id if env_id is None else env_id])  # a ValueError for another env
-        return adapt(gym.make(self.gym_id(), **kwargs))
+        """``gym.make(env_id, **kwargs)`` of its env or of a task of the user's on it, :func:`adapt`-ed
+        (``env_id``: its own, the default)."""
+        (task,) = self.find_tasks([self.env_id if env_id is None else env_id])  # a ValueError for another env
+        return adapt(gym.make(self.gym_id(), **kwargs)) if task is self.task else gym.make(task.env_id, **kwargs)
 
     def check_env(self, env: gym.Env) -> None:
-        """A ValueError unless ``env`` (adapted) is this family's env: its id and spaces."""
+        """A ValueError unless ``env`` (adapted) is this family's env, or a task of the user's on it:
+        its id and spaces."""
         own = env.spec.id if env.spec is not None else None
-        if own is not None and own != self.env_id:
+        if own is not None and own != self.env_id and own not in [find_task(t).env_id for t in self.task_ids[1:]]:
             raise ValueError(f"the env is {own}; the decoder's policies are for {self.env_id}")
         obs, act = env.observation_space.shape, env.action_space
         if obs != (self.observation_dim,) or act.shape != (self.action_dim,):
@@ -267,16 +335,17 @@ class GymFamily:
 
     # -- rollouts -------------------------------------------------------------------------------------
     def find_tasks(self, ids: Sequence[str]) -> list[TaskSpec]:
-        """Its one task, the env's own reward, if ``ids`` name it; a ValueError otherwise."""
-        if list(ids) != [self.env_id]:
-            raise ValueError(f"{self.env_id} has one task, its env {self.env_id!r}; got tasks {list(ids)}")
-        return [self.task]
+        """The tasks ``ids`` name, each its own (the env id) or a task of the user's on it; a
+        ValueError otherwise."""
+        own = {self.env_id: self.task, **{t.id: t for t in user_tasks() if t.family == self.env_id}}
+        if not ids or not all(isinstance(i, str) and i in own for i in ids):
+            raise ValueError(f"{self.env_id}'s tasks are {', '.join(own)}; got tasks {list(ids)}")
+        return [own[i] for i in ids]
 
     @functools.cached_property
     def task(self) -> TaskSpec:
         """Its one task: the env's own reward until the env ends its episode."""
-        return TaskSpec(id=self.env_id, family=self.env_id, description=f"{self.env_id}'s own reward",
-                        reward=own_reward, terminates_when="ended")
+        return EnvTaskSpec.of(self.env_id)
 
     def probe_states(self) -> np.ndarray:
         """A ValueError: an env outside the catalogue has the probe states that
@@ -340,8 +409,8 @@ class GymFamily:
 class VectorEnvSimulator(Simulator):
     """``capacity`` sub-envs of ``gym.make_vec`` (``"sync"``, or ``"async"`` worker processes), autoreset
     disabled, as the engine's episode slots: slot ``k`` starts an episode with ``reset(seed=...)`` of its
-    sub-env, and its features are the env's ``reward`` and whether the env ``ended`` the episode
-    (terminated or truncated). Gymnasium steps every sub-env at once: a slot without an episode
+    sub-env, and its features are :func:`env_features` (the env's ``reward``, whether the env
+    ``ended`` the episode, ...). Gymnasium steps every sub-env at once: a slot without an episode
     restarts unseeded when its episode ends and steps on, ignored."""
 
     def __init__(self, family: GymFamily, capacity: int, vectorization: str = "sync"):
@@ -374,11 +443,11 @@ class VectorEnvSimulator(Simulator):
         if self._ended.any():  # slots left without an episode restart, unseeded
             self._reset([None] * self.capacity, self._ended)
         self._actions[slots] = actions
-        obs, reward, terminated, truncated, _ = self._envs.step(self._actions)
+        obs, reward, terminated, truncated, info = self._envs.step(self._actions)
         self._obs[:] = obs
-        ended = terminated | truncated
-        self._ended = ended.copy()
-        return {"reward": np.asarray(reward, dtype=np.float64)[slots], "ended": ended[slots]}
+        features = env_features(self._obs.copy(), np.asarray(reward, dtype=np.float64), terminated, truncated, info)
+        self._ended = features["ended"].copy()
+        return {name: value[slots] for name, value in features.items()}
 
     def _reset(self, seeds: list[int | None], mask: np.ndarray) -> None:
         obs, _ = self._envs.reset(seed=seeds, options={"reset_mask": mask})

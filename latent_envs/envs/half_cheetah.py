@@ -6,6 +6,7 @@ import functools
 from collections.abc import Mapping
 from typing import Any
 
+import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
@@ -58,6 +59,11 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
     def __init__(self, task: str = "HalfCheetahForward-v0", **kwargs: Any):
         super().__init__(task, **kwargs)
 
+    @classmethod
+    def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
+        # the torso's height is its body's z plus the rootz slide's displacement from qpos0
+        return {**super().feature_params(model, dt), "torso_z": float(model.body("torso").pos[2] - model.qpos0[1])}
+
     @staticmethod
     def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         return np.concatenate([qpos[..., 1:], qvel], axis=-1)
@@ -72,8 +78,12 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
         qpos = after["qpos"]
         turns = (qpos[..., 2] - memory["pitch0"]) / TURN
         front, back = turns // 1.0, -turns // 1.0  # floor, as operators: cheap on scalars too
+        dt = params["dt"]
         features = {
-            "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
+            "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / dt,
+            "z_velocity": (qpos[..., 1] - before["qpos"][..., 1]) / dt,
+            "z": qpos[..., 1] + params["torso_z"],
+            "pitch": qpos[..., 2] * 1.0,  # a copy (a numpy scalar for one state)
             "pitch_turns": turns,
             "new_front_flip": (front > memory["front_turns"]) * 1.0,
             "new_back_flip": (back > memory["back_turns"]) * 1.0,

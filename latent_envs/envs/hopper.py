@@ -76,7 +76,9 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
         )
         features = {
             "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
-            "z": z.copy(),
+            "z_velocity": (z - before["qpos"][..., 1]) / params["dt"],
+            "z": z * 1.0,  # copies (numpy scalars for one state)
+            "pitch": angle * 1.0,
             "unhealthy": ~healthy,
         }
         return features, memory

@@ -8,6 +8,10 @@ and reduce over ``axis=-1``. :class:`MujocoSimulator` calls them with the ``(n, 
 the running episodes of a ``Batch``; the env with its own ``MjData`` fields, unbatched, so that
 its features are numpy scalars and a step pays scalar operations, not array calls. ``Batch``
 steps are bit-identical to ``mj_step`` on one ``MjData``, so the two paths agree exactly.
+
+Besides a family's own features, every step measures each hinge and slide joint of the model by
+its name: ``<joint>_pos`` and ``<joint>_vel`` (:func:`joint_features`), so that a task of one's
+own can read any joint.
 """
 
 from __future__ import annotations
@@ -64,10 +68,36 @@ def compiler_warnings() -> Iterator[None]:
         mujoco.set_mju_user_warning(previous)
 
 
+Joints = tuple[tuple[str, int, str, int], ...]  # (position feature, qpos address, velocity feature, dof address)
+
+
+def named_joints(model: mujoco.MjModel) -> Joints:
+    """The feature names and addresses of every hinge and slide joint of ``model``."""
+    kinds = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    joints = []
+    for j in range(model.njnt):
+        if model.jnt_type[j] in kinds:
+            name = model.joint(j).name or f"joint{j}"
+            joints.append((f"{name}_pos", int(model.jnt_qposadr[j]), f"{name}_vel", int(model.jnt_dofadr[j])))
+    return tuple(joints)
+
+
+def joint_features(qpos: np.ndarray, qvel: np.ndarray, joints: Joints) -> Features:
+    """``<joint>_pos`` and ``<joint>_vel`` of ``joints``: ``(n,)`` copies for a batch, numpy
+    scalars for one state."""
+    pos, vel = (list(x) if x.ndim == 1 else x.T.copy() for x in (qpos, qvel))
+    features = {}
+    for pos_name, i, vel_name, j in joints:
+        features[pos_name] = pos[i]
+        features[vel_name] = vel[j]
+    return features
+
+
 class MujocoDefinition:
     """A MuJoCo family's batched definition, what :class:`MujocoSimulator` calls: ``family``,
     :meth:`observe`, :meth:`measure`, and optionally :meth:`start_memory`, :meth:`feature_params`,
-    ``derived_fields`` and :meth:`control`. Its env class (``ENV``) also gives the simulator its
+    ``derived_fields`` and :meth:`control`; both paths read a step's features from
+    :meth:`features`. Its env class (``ENV``) also gives the simulator its
     ``model``, ``data``, ``dt``, ``frame_skip`` and ``reset(seed=...)``: :class:`MujocoTaskEnv`
     through a Gymnasium ``MujocoEnv``, or the family's own properties."""
 
@@ -88,7 +118,14 @@ class MujocoDefinition:
 
     @classmethod
     def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
-        return {"dt": dt, **load_family(cls.family).parameters}
+        return {"dt": dt, "joints": named_joints(model), **load_family(cls.family).parameters}
+
+    @classmethod
+    def features(cls, before: State, after: State, memory: Memory,
+                 params: Mapping[str, Any]) -> tuple[Features, Memory]:
+        """A step's features: the joints' (:func:`joint_features`) and the family's (:meth:`measure`)."""
+        features, memory = cls.measure(before, after, memory, params)
+        return {**joint_features(after["qpos"], after["qvel"], params["joints"]), **features}, memory
 
     #: ``control(qvel, actions) -> (qvel, ctrl)``, applied before each physics step, for a family
     #: whose env clips the state or the action first; None: ``ctrl = actions``
@@ -137,7 +174,7 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
         before = {"qpos": self.data.qpos.copy()}
         self.do_simulation(action, self.frame_skip)
         after = {name: getattr(self.data, name) for name in ("qpos", "qvel", *self.derived_fields)}
-        features, self._memory = self.measure(before, after, self._memory, self._params)
+        features, self._memory = self.features(before, after, self._memory, self._params)
         if self.render_mode == "human":
             self.render()
         return self._get_obs(), features
@@ -190,7 +227,7 @@ class MujocoSimulator(Simulator):
         self._batch.step(ids=None if isinstance(slots, slice) else slots, nstep=self._env.frame_skip)
         after = {name: self._fields[name][slots] for name in self._names}
         memory = {name: value[slots] for name, value in self._memory.items()}
-        features, memory = self.env_cls.measure(before, after, memory, self._params)
+        features, memory = self.env_cls.features(before, after, memory, self._params)
         for name, value in memory.items():
             self._memory[name][slots] = value
         return features

@@ -153,7 +153,7 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
 
     def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
         self.maze.step(action)
-        features, _ = self.measure({}, {"qpos": self.data.qpos, "qvel": self.data.qvel}, {}, self._params)
+        features, _ = self.features({}, {"qpos": self.data.qpos, "qvel": self.data.qvel}, {}, self._params)
         return self._get_obs(), features
 
     def render(self) -> np.ndarray | None:

@@ -98,6 +98,8 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
         rx, ry, _ = _components(pos - after["xpos"][..., params["base"], :])
         radius = np.sqrt(rx * rx + ry * ry)
         features = {
+            "fingertip_x": pos[..., 0] * 1.0,  # copies (numpy scalars for one state)
+            "fingertip_y": pos[..., 1] * 1.0,
             "fingertip_speed": np.sqrt(vx * vx + vy * vy + vz * vz),
             "radial_velocity": (rx * vx + ry * vy) / radius,
             "tangential_velocity": (rx * vy - ry * vx) / radius,

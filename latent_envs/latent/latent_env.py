@@ -86,7 +86,7 @@ from gymnasium.wrappers import TimeLimit
 from .._checks import check_integer
 from ..device import Device, resolve_device
 from ..envs import LATENT_ID, Task
-from ..envs.catalogue import find_task, load_family, names_task
+from ..envs.catalogue import find_task, names_task
 from ..envs.gym_family import import_env_module
 from ..rollout.engine import Evaluation, evaluate
 from ..rollout.policies import play_episode
@@ -157,13 +157,11 @@ class _LatentProblem:
                 f"{family.action_dim} actions; env {env_name} has observation shape {obs_shape} and action "
                 f"shape {act_shape}")
         self.task, self.episodes, self.normalize_action = task, int(episodes), bool(normalize_action)
-        # The tasks one trajectory scores: the family's ending on the same condition as this one, and
-        # this one (a task of the user's own is none of the family's).
+        # The tasks one trajectory scores: the family's ending on the same condition as this one
+        # (the catalogue's and the user's own).
+        spec = family.spec
         self.tasks = [] if task is None else [
-            Task.from_id(t.id) for t in load_family(task.spec.family).tasks.values()
-            if t.terminates_when == task.spec.terminates_when]
-        if task is not None and task.spec.id not in [t.spec.id for t in self.tasks]:
-            self.tasks.append(task)
+            Task.of(t) for t in spec.find_tasks(spec.task_ids) if t.terminates_when == task.spec.terminates_when]
         #: the id the reward is reported under: the task's, else the env's
         self.own_id = task.spec.id if task is not None else env_name
         #: the ids one batched rollout of :meth:`evaluate` scores (None: the env is no catalogue task,

@@ -141,6 +141,9 @@ def optimize(
     if loaded is None or names_task(env_id):  # a task, through its latent twin
         latent_id, task_id = latent_ids(env_id)
         task = find_task(task_id)
+        if loaded is None and "decoder" not in gym.spec(latent_id).kwargs:
+            raise ValueError(f"{task_id} is a task on {task.family}, an env outside the catalogue: pass the decoder "
+                             f"pretrain made for {task.family} (decoder=, --decoder)")
         kwargs = {} if decoder is None else {"decoder": decoder}
         threshold = success_threshold(task_id)
     else:  # any Gymnasium env, through the generic latent env on the decoder made for it

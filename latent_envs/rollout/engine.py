@@ -36,7 +36,7 @@ from .._checks import check_integer, check_memory
 from .._io import read_rows
 from ..device import Device, resolve_device
 from ..envs.base import Simulator, Task
-from ..envs.catalogue import find_task, load_family, names_task, parse_task_id
+from ..envs.catalogue import FAMILY_NAMES, find_task, load_family, names_task, parse_task_id
 from ..envs.family import Family
 from .policies import MLPPolicyFamily, policy_family
 
@@ -103,14 +103,14 @@ def resolve_tasks(tasks: str | Sequence[str], policy: str | MLPPolicyFamily | No
     if isinstance(policy, MLPPolicyFamily):
         family = policy.spec
     else:
-        try:
-            family = load_family(find_task(ids[0]).family)
-        except ValueError:
-            t = ids[0]
-            if isinstance(t, str) and t in gym.registry and not names_task(t):
-                raise ValueError(f"{t!r} is a Gymnasium env outside the catalogue: pass its policy family as "
-                                 "policy= (a decoder's .family, or policy_family(profile_env(id)[0], size))") from None
-            raise
+        t = ids[0]
+        outside = isinstance(t, str) and t in gym.registry and not names_task(t)  # an env outside the catalogue
+        on = find_task(t).family if not outside else t  # a ValueError for an unknown task
+        if outside or on not in FAMILY_NAMES:  # the env, or a task of the user's on it
+            raise ValueError(f"{t!r} is {'a task on ' if not outside else ''}a Gymnasium env outside the catalogue: "
+                             "pass its policy family as policy= (a decoder's .family, or "
+                             "policy_family(profile_env(id)[0], size))")
+        family = load_family(on)
     return family, [Task.of(spec) for spec in family.find_tasks(ids)]
 
 
