@@ -174,8 +174,12 @@ def _optimize(args: argparse.Namespace) -> int:
         device=args.device,
         warm_start=args.warm_start,
         settings=args.settings,
+        budget=args.budget,
+        until_solved=args.until_solved,
     )
-    print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used")
+    stopped = {"budget": " (the budget's end)", "solved": " (solved)"}.get(result.stopped, "")
+    print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used"
+          f"{stopped}")
     print(
         f"solution: latent code {float32_values(result.latent_code)}; return over "
         f"{len(result.final_returns)} episodes {result.final_return:.2f} +- {result.final_returns.std():.2f}"
@@ -192,7 +196,7 @@ def _grid(args: argparse.Namespace) -> int:
     _check_counts(args, generations=1, final_episodes=1, num_cpus=1, warm_start=0)
     runs = grid(args.tasks, args.algorithms, parse_seeds(args.seeds), decoder=args.decoder,
                 generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start,
-                settings=args.settings)
+                settings=args.settings, budget=args.budget, until_solved=args.until_solved)
     outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
                         progress=not args.quiet, gym_packages=args.gym_packages)
     print(f"{'run':<48}{'status':>10}{'final return':>14}")
@@ -244,6 +248,11 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
     parser.add_argument("--warm-start", type=int, metavar="N",
                         help="score N uniform codes first and start pgpe/cma at the best (counted in the env "
                         "steps; default: the settings'; 0: start at the box's centre)")
+    parser.add_argument("--budget", type=int, metavar="ENV_STEPS",
+                        help="the most env steps the search may use (warm start, generations, restarts, "
+                        "selection); it stops with the solution it holds (default: the settings' generations)")
+    parser.add_argument("--until-solved", action="store_true",
+                        help="stop once the solution's evaluation reaches the task's reward_threshold")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -319,6 +319,8 @@ class GridRun:
     curve_episodes: int = 10
     warm_start: int | None = None
     settings: str = "default"
+    budget: int | None = None
+    until_solved: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -332,6 +334,10 @@ class GridRun:
             raise ValueError(f"unknown settings {self.settings!r}; known: {', '.join(SETTINGS)}")
         # a search's episode seeds stay below EVAL_SEED (optimize checks the exact bound of its settings)
         object.__setattr__(self, "seed", check_integer("seed", self.seed, 0, EVAL_SEED))
+        if self.budget is not None:  # optimize checks that it pays for one generation
+            object.__setattr__(self, "budget", check_integer("budget", self.budget))
+        if not isinstance(self.until_solved, bool):
+            raise ValueError(f"until_solved must be a bool, got {self.until_solved!r}")
 
     @property
     def name(self) -> str:
@@ -364,7 +370,7 @@ def grid(tasks: Sequence[str], algorithms: Sequence[str] | None = None, seeds: S
          **fields: Any) -> list[GridRun]:
     """Every ``(task, algorithm, seed)`` as a :class:`GridRun` (no ``algorithms``: the settings');
     ``fields`` are the others, shared by all (``decoder``, ``generations``, ``final_episodes``,
-    ``curve_episodes``, ``warm_start``, ``settings``)."""
+    ``curve_episodes``, ``warm_start``, ``settings``, ``budget``, ``until_solved``)."""
     return [GridRun(t, a, s, **fields) for t, a, s in itertools.product(tasks, algorithms or [None], seeds)]
 
 
@@ -496,7 +502,7 @@ def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[Ta
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
              curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start,
-             settings=run.settings)
+             settings=run.settings, budget=run.budget, until_solved=run.until_solved)
     return _summary(path)
 
 

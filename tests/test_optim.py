@@ -112,7 +112,7 @@ def test_a_warm_start_scores_random_codes_first_and_starts_at_the_best(tmp_path,
 
     starts = []
     runner = getattr(module, f"_{algo}")
-    monkeypatch.setattr(module, f"_{algo}", lambda *a: starts.append(a[-1]) or runner(*a))
+    monkeypatch.setattr(module, f"_{algo}", lambda *a: starts.append(a[-2]) or runner(*a))
     result = optimize(algo=algo, generations=2, seed=3, out=tmp_path / algo, final_episodes=2, warm_start=12,
                       settings="paper")
     warm, *search = result.curve
@@ -359,7 +359,7 @@ def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the
     import latent_envs.optim.optimize as module
 
     starts = []
-    monkeypatch.setattr(module, "_cma", lambda *a: starts.append(a[-1]) or a[-1])
+    monkeypatch.setattr(module, "_cma", lambda *a: starts.append(a[-2]) or a[-2])
     settings = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=1, warm_start=12, warm_top=3,
                               warm_episodes=2)
     result = optimize(seed=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0, settings=settings)
@@ -395,7 +395,7 @@ def test_restarts_search_from_the_next_best_warm_codes_and_keep_the_best_solutio
 
     calls = []
     cma = module._cma
-    monkeypatch.setattr(module, "_cma", lambda *a: calls.append((a[3], a[-1])) or cma(*a))
+    monkeypatch.setattr(module, "_cma", lambda *a: calls.append((a[3], a[-2])) or cma(*a))
     chosen = []
     select = module._select
     monkeypatch.setattr(module, "_select", lambda *a: chosen.append(a[2]) or select(*a))
@@ -413,3 +413,54 @@ def test_restarts_search_from_the_next_best_warm_codes_and_keep_the_best_solutio
     np.testing.assert_array_equal(result.action, np.clip(np.float32(chosen[0][best]), -1, 1))
     with pytest.raises(ValueError, match=r"2 restarts need a start each: warm_top >= 3, got 2"):
         settings.replace(warm_top=2)
+
+
+RESTARTING = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=3, warm_start=12, warm_top=3,
+                            warm_episodes=2, restarts=2)
+
+
+@pytest.mark.parametrize(("algo", "budget"), [("cma", 1_500), ("cma", 2_500), ("cma", 2_900), ("pgpe", 2_000),
+                                              ("sac", 1_000)])
+def test_a_budget_is_never_exceeded_and_the_search_stops_with_the_solution_it_holds(tmp_path, algo, budget):
+    settings = RESTARTING if algo == "cma" else dataclasses.replace(
+        search_settings(latent_envs.find_task("ReacherSpeed-v0"), "paper"), algo=algo, popsize=4, generations=20)
+    result = optimize("latent_envs/LatentReacherSpeed-v0", seed=1, out=tmp_path / "run", final_episodes=2,
+                      curve_episodes=1, settings=settings, budget=budget)
+    assert result.env_steps <= budget and result.stopped == "budget" and result.budget == budget
+    assert result.curve[-1]["env_steps"] == result.env_steps
+    assert budget - result.env_steps < 4 * 50 * (2 if algo == "cma" else 1)  # no batch would have fitted
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert (summary["budget"], summary["stopped"], summary["env_steps"]) == (budget, "budget", result.env_steps)
+
+
+def test_a_budget_the_settings_do_not_reach_changes_nothing(tmp_path):
+    free = optimize("latent_envs/LatentReacherSpeed-v0", seed=2, out=tmp_path / "a", final_episodes=2,
+                    curve_episodes=0, settings=RESTARTING)
+    bounded = optimize("latent_envs/LatentReacherSpeed-v0", seed=2, out=tmp_path / "b", final_episodes=2,
+                       curve_episodes=0, settings=RESTARTING, budget=10**9)
+    assert free.stopped is bounded.stopped is None
+    np.testing.assert_array_equal(free.latent_code, bounded.latent_code)
+    assert free.env_steps == bounded.env_steps
+
+
+def test_until_solved_stops_at_the_first_evaluation_that_reaches_the_threshold(tmp_path):
+    result = optimize(seed=0, out=tmp_path / "run", final_episodes=5, until_solved=True)
+    returns = [row["solution_return"] for row in result.curve]
+    assert result.stopped == "solved" and returns[-1] >= 90 and all(r < 90 for r in returns[:-1])
+    with pytest.raises(ValueError, match="until_solved needs a reward_threshold"):
+        optimize("latent_envs/LatentReacherSpeed-v0", out=tmp_path / "r", until_solved=True)
+    with pytest.raises(ValueError, match="until_solved needs a reward_threshold .* and curve_episodes"):
+        optimize(out=tmp_path / "c", until_solved=True, curve_episodes=0)
+
+
+def test_a_budget_below_one_generation_is_refused_naming_the_least(tmp_path, capsys):
+    with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 7,992 env steps \(8 episodes"):
+        optimize(out=tmp_path / "run", budget=5_000)
+    assert main(["optimize", "--budget", "0", "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert "budget must be a positive integer" in capsys.readouterr().err
+    assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--budget", "2000", "--until-solved",
+                 "--out", str(tmp_path / "cli"), "--quiet"]) == 2
+    assert "until_solved needs a reward_threshold" in capsys.readouterr().err
+    assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--budget", "2000", "--out", str(tmp_path / "ok"),
+                 "--quiet"]) == 0
+    assert "env steps used (the budget's end)" in capsys.readouterr().out

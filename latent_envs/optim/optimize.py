@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import json
 import os
 import time
@@ -75,6 +76,10 @@ class OptimizeResult:
     curve: list[dict[str, float]] = field(default_factory=list)
     out: Path | None = None
     settings: SearchSettings | None = None  #: the search's settings, ``algo`` and ``generations`` included
+    budget: int | None = None  #: the env steps the search was allowed (None: its generations bound it)
+    #: why the search stopped before its settings' end: ``"budget"`` (the next batch might not have
+    #: fitted) or ``"solved"`` (``until_solved``); None: it ran to its end
+    stopped: str | None = None
 
     @property
     def final_return(self) -> float:
@@ -106,6 +111,8 @@ def optimize(
     device: Device = "cpu",
     warm_start: int | None = None,
     settings: SettingsName | SearchSettings = "default",
+    budget: int | None = None,
+    until_solved: bool = False,
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -132,6 +139,14 @@ def optimize(
             in the budget, as generation 0 of the curve.
         settings: ``"default"`` (the package's for the task), ``"paper"`` (the paper's Latent PGPE
             of the family) or a :class:`~latent_envs.optim.SearchSettings`.
+        budget: the most env steps the whole search may use (warm start, generations, restarts,
+            selection; the curve's and the final evaluation's episodes are not counted). A batch of
+            episodes runs only if it fits in the worst case, every episode running the whole time
+            limit, so the search never exceeds it; the warm start takes at most half of it. The
+            search then stops where it is, with the solution it holds (see :class:`OptimizeResult`
+            ``stopped``). Default: none, the settings' generations bound the search.
+        until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
+            ``reward_threshold`` (needs one, and ``curve_episodes``).
     """
     if algo is not None and algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
@@ -163,6 +178,9 @@ def optimize(
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
+    if until_solved and (threshold is None or not curve_episodes):
+        raise ValueError(f"until_solved needs a reward_threshold ({task_id} has {threshold}) and curve_episodes "
+                         f"(got {curve_episodes}): the curve's evaluation of the solution is what reaches it")
     if video is not None:
         _check_video(Path(video), task_id, make_env)
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device, **kwargs).unwrapped
@@ -176,15 +194,17 @@ def optimize(
         raise ValueError("out must name the run's folder, got ''")
     out = Path(out) if out is not None else Path("runs/optimize") / f"{safe_name(task_id)}-{algo}-seed{seed}"
 
+    ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes)
     curve: list[dict[str, float]] = []
-    used = 0
+    trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
 
     def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
         return envs.evaluate_codes(envs.latent_code(action)[None], np.array([seed_]), episodes).returns[task_id][0]
 
-    def record(rewards: np.ndarray, steps: int, solution: np.ndarray) -> None:
-        nonlocal used
-        used += steps
+    def record(rewards: np.ndarray, steps: int, solution: np.ndarray, restart: int | None = None) -> None:
+        used = ledger.spend(steps)
+        if restart is not None:
+            trail[restart:] = [(solution, float(np.mean(rewards)))]
         g = len(curve)
         first = EVAL_SEED + final_episodes + g * curve_episodes  # after the final evaluation's seeds
         current = float(score(solution, curve_episodes, first).mean()) if curve_episodes else float("nan")
@@ -194,6 +214,8 @@ def optimize(
         bar.update()
         bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}",
                         steps=used)
+        if until_solved and current >= threshold:
+            raise _Stopped("solved", solution)
 
     with run_lock(out):
         _claim(out, overwrite)
@@ -203,19 +225,26 @@ def optimize(
         total = generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
         bar = tqdm(total=total, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
+        starts: list[np.ndarray | None] = [None]
+        stopped = None
         try:
-            starts = _warm_start(envs, settings, seed, record) if warm_start else [None]
+            starts = _warm_start(envs, settings, seed, record, ledger) if warm_start else starts
             runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-            solutions = [runner(algo, envs, settings, seed + r, record, start)
+            solutions = [runner(algo, envs, settings, seed + r, functools.partial(record, restart=r), start, ledger)
                          for r, start in enumerate(starts[:1 + settings.restarts])]
-            solution = _select(envs, settings, solutions, seed, record) if settings.restarts else solutions[0]
+            solution = _select(envs, settings, solutions, seed, record, ledger) if settings.restarts else solutions[0]
+        except _Stopped as stop:
+            stopped, solution = stop.reason, stop.solution
+            if stop.reason == "budget":
+                solution = _held(envs, settings, seed, record, ledger, trail, starts[0])
         finally:
             bar.close()
         final = score(solution, final_episodes, EVAL_SEED)
         space = envs.single_action_space
         action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
         result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed,
-                                envs.latent_code(action), action, final, used, curve, out, settings)
+                                envs.latent_code(action), action, final, ledger.used, curve, out, settings, budget,
+                                stopped)
         params = dec.decode(result.latent_code, device)
         _save(result, params, time.perf_counter() - start, task_id, threshold)
         if video is not None:
@@ -247,37 +276,96 @@ def resolve_settings(settings: SettingsName | SearchSettings, task: Any, algo: s
 Record = Callable[[np.ndarray, int, np.ndarray], None]
 
 
+class _Stopped(Exception):
+    """The search stops before its settings' end: ``reason`` is ``"budget"`` or ``"solved"``, with
+    the ``solution`` that reached the threshold."""
+
+    def __init__(self, reason: str, solution: np.ndarray | None = None):
+        super().__init__(reason)
+        self.reason, self.solution = reason, solution
+
+
+class _Budget:
+    """The env steps a search has used against its ``limit`` (None: no limit). A batch of episodes
+    runs only if it fits in the worst case, every episode running the whole ``horizon``; the limit
+    must pay for one ``generation`` of episodes."""
+
+    def __init__(self, limit: int | None, horizon: int, generation: int):
+        if limit is not None and check_integer("budget", limit) < generation * horizon:
+            raise ValueError(f"budget must pay for one generation: at least {generation * horizon:,} env steps "
+                             f"({generation} episodes of up to {horizon} steps), got {limit:,}")
+        self.limit, self.horizon, self.used = limit, horizon, 0
+
+    def spend(self, steps: int) -> int:
+        self.used += steps
+        return self.used
+
+    def affordable(self, episodes: int, share: float = 1.0) -> int:
+        """How many of ``episodes`` fit, in the worst case, in ``share`` of what is left."""
+        if self.limit is None:
+            return episodes
+        return max(0, min(episodes, int((self.limit - self.used) * share) // self.horizon))
+
+    def require(self, episodes: int) -> None:
+        """Stop the search (:class:`_Stopped`) unless ``episodes`` fit."""
+        if self.affordable(episodes) < episodes:
+            raise _Stopped("budget")
+
+
+def _held(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record, budget: _Budget,
+          trail: list[tuple[np.ndarray, float]], start: np.ndarray | None) -> np.ndarray:
+    """The solution a search holds when its budget stops it: the restarts' solutions compared as
+    :func:`_select` does if that fits, else the one whose latest generation scored best; the warm
+    start's best code if no generation ran (the box's centre without a warm start)."""
+    if len(trail) > 1:
+        try:
+            return _select(envs, settings, [solution for solution, _ in trail], seed, record, budget)
+        except _Stopped as stop:  # the selection does not fit, or its best reached the threshold
+            if stop.solution is not None:
+                return stop.solution
+    if trail:
+        return max(trail, key=lambda entry: entry[1])[0]
+    return np.zeros(envs.single_action_space.shape, np.float32) if start is None else start
+
+
 def _steps(info: dict[str, Any]) -> int:
     return int(info["final_info"]["episode_lengths"].sum())
 
 
-def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record) -> list[np.ndarray]:
+def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
+                budget: _Budget) -> list[np.ndarray]:
     """The warm start's best actions (codes), best first: ``warm_start`` uniform ones scored on
     one episode each, from seeds after the search's first generation's, then the ``warm_top`` best
     on ``warm_episodes`` episodes each, from the seeds after those, ranked by that mean (without
-    ``warm_top``, the one best); one generation of the curve."""
+    ``warm_top``, the one best); one generation of the curve. Under a budget, the codes are the
+    first of the same draws that fit in half of it, in the worst case."""
     space, n, task = envs.single_action_space, settings.warm_start, envs.task_id
     actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
+    top, k = settings.warm_top, settings.warm_episodes
+    fits = budget.affordable(n + top * k, share=0.5)
+    if fits < n + top * k:  # the same proportions, smaller
+        n, top = max(1, n * fits // (n + top * k)), top * fits // (n + top * k)
+    actions = actions[:n]
     first = seed + envs.num_envs * envs.episodes
     result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1)
     rewards = result.returns[task][:, 0]
     steps = int(result.lengths[task].sum())
     ranked = actions[[int(np.argmax(rewards))]]
-    if settings.warm_top:
-        top = np.argsort(-rewards, kind="stable")[:settings.warm_top]
-        again = envs.evaluate_codes(envs.latent_code(actions[top]),
-                                    first + n + settings.warm_episodes * np.arange(len(top)), settings.warm_episodes)
+    if top:
+        best = np.argsort(-rewards, kind="stable")[:top]
+        again = envs.evaluate_codes(envs.latent_code(actions[best]), first + n + k * np.arange(len(best)), k)
         steps += int(again.lengths[task].sum())
-        ranked = actions[top[np.argsort(-again.returns[task].mean(axis=1), kind="stable")]]
+        ranked = actions[best[np.argsort(-again.returns[task].mean(axis=1), kind="stable")]]
     record(rewards, steps, ranked[0])
     return list(ranked)
 
 
 def _select(envs: LatentVectorEnv, settings: SearchSettings, solutions: list[np.ndarray], seed: int,
-            record: Record) -> np.ndarray:
+            record: Record, budget: _Budget) -> np.ndarray:
     """The best of the restarts' ``solutions``, each scored on ``warm_episodes`` episodes from the
     seeds after the warm start's; one generation of the curve."""
     space, task, k = envs.single_action_space, envs.task_id, settings.warm_episodes
+    budget.require(len(solutions) * k)
     actions = np.clip(np.asarray(solutions, dtype=np.float32), space.low, space.high)
     first = seed + envs.num_envs * envs.episodes + settings.warm_start_episodes
     result = envs.evaluate_codes(envs.latent_code(actions), first + k * np.arange(len(actions)), k)
@@ -288,11 +376,12 @@ def _select(envs: LatentVectorEnv, settings: SearchSettings, solutions: list[np.
 
 
 def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
-          start_at: np.ndarray | None) -> np.ndarray:
+          start_at: np.ndarray | None, budget: _Budget) -> np.ndarray:
     center = np.zeros(envs.single_action_space.shape) if start_at is None else start_at.astype(np.float64)
     es = PGPE(center, **settings.pgpe, seed=seed)
     envs.reset(seed=seed)
     for _ in range(es.generations):
+        budget.require(envs.num_envs * envs.episodes)
         _, rewards, _, _, info = envs.step(es.ask())
         es.tell(rewards)
         record(rewards, _steps(info), es.center)
@@ -300,7 +389,7 @@ def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int,
 
 
 def _cma(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
-         start_at: np.ndarray | None) -> np.ndarray:
+         start_at: np.ndarray | None, budget: _Budget) -> np.ndarray:
     cma = _require("cma", "cma")
     space = envs.single_action_space
     es = cma.CMAEvolutionStrategy(
@@ -315,6 +404,7 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
     )
     envs.reset(seed=seed)
     for _ in range(settings.generations):
+        budget.require(envs.num_envs * envs.episodes)
         candidates = np.asarray(es.ask())
         _, rewards, _, _, info = envs.step(candidates)
         es.tell(list(candidates), list(-rewards))
@@ -323,7 +413,7 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
 
 
 def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
-         start_at: np.ndarray | None) -> np.ndarray:
+         start_at: np.ndarray | None, budget: _Budget) -> np.ndarray:
     sb3 = _require("stable_baselines3", "stable-baselines3")
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -360,10 +450,13 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
             if len(self.rewards) == popsize:
                 record(np.array(self.rewards), self.steps, model.predict(obs0, deterministic=True)[0][0])
                 self.rewards, self.steps = [], 0
+                budget.require(popsize * envs.episodes)  # the next generation's steps
             return True
 
-    model.learn(total_timesteps=settings.generations * popsize, callback=Recorder())  # whole rollouts of popsize steps
-    env.close()
+    try:  # whole rollouts of popsize steps
+        model.learn(total_timesteps=settings.generations * popsize, callback=Recorder())
+    finally:
+        env.close()
     return model.predict(obs0, deterministic=True)[0][0]
 
 
