@@ -23,8 +23,10 @@ The figures and the table come from the finished runs: per task, mean and 95% co
 interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
 steps of all their points from the step at which every run has its first point (after a warm
 start) and extended at their final evaluation (as the paper does); the table gives the final
-return, the mean env steps used, the success rate (where the task sets a threshold) and how many
-runs' curves reach the threshold, with their median env steps to it.
+return, the mean env steps used, the success rate (where the task sets a threshold), how many
+runs' curves reach the threshold, with their median env steps to it, and each method's env steps
+to 90% of the best final return of any method on the task (median over seeds, the runs that never
+get there counted), with the fastest method per task. The curves' env-steps axis is logarithmic.
 
     python benchmarks/compare.py --tasks MountainCarStandard-v0 --methods latent-pgpe ppo --seeds 0-2
     python benchmarks/compare.py --report docs/compare      # figures + table of the finished runs
@@ -274,6 +276,23 @@ def _load(out: Path, task: str, methods: list[str]) -> dict[str, list[dict]]:
     return {name: records for name, records in runs.items() if records}
 
 
+def near_best(finals: dict[str, list[float]]) -> float:
+    """90% of the best mean final return of any method (within 10% of it where it is negative)."""
+    best = max(float(np.mean(values)) for values in finals.values())
+    return best - 0.1 * abs(best)
+
+
+def steps_to(records: list[dict], target: float) -> np.ndarray:
+    """Per run, the env steps of its curve's first point at or above ``target`` (inf: never)."""
+    return np.array([next((x for x, y in r["curve"] if y >= target), np.inf) for r in records], dtype=float)
+
+
+def _median_steps(steps: np.ndarray) -> str:
+    median = np.median(steps)
+    reached = f"({np.isfinite(steps).sum()}/{len(steps)})"
+    return f"{median:,.0f} {reached}" if np.isfinite(median) else f"never {reached}"
+
+
 def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> None:
     """One learning-curve PNG per task and a markdown table of the finished runs of ``methods``
     (in that order), into ``folder``."""
@@ -289,11 +308,16 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
         raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
     rows = ["| task | method | seeds | final return | env steps | success | runs reaching the threshold: their median "
-            "steps |", "|---|---|---:|---:|---:|---:|---:|"]
+            "steps | steps to 90% of the best: median (runs reaching it) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    ran = [name for name in methods if any(name in _load(out, task, methods) for task in tasks)]
+    fastest = ["| task | 90% of the best final return | " + " | ".join(ran) + " | fastest |",
+               "|---|---:|" + "---:|" * len(ran) + "---|"]
     for task in tasks:
         runs = _load(out, task, methods)
         if not runs:
             continue
+        target = near_best({name: [np.mean(r["final_returns"]) for r in records] for name, records in runs.items()})
+        to_target = {name: steps_to(records, target) for name, records in runs.items()}
         for name, records in runs.items():
             if len({r["scale"] for r in records}) > 1:
                 raise SystemExit(f"{out}/{task}: the runs of {name} have different budgets (--scale "
@@ -305,7 +329,7 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
         for name, records in runs.items():
             # from every run's first point (a warm start's steps come before it) on, and beyond its
             # last one its final evaluation (100 episodes)
-            started = grid >= max(r["curve"][0][0] for r in records)
+            started = (grid >= max(r["curve"][0][0] for r in records)) & (grid > 0)
             curves = np.array([np.interp(grid[started], *np.array(r["curve"]).T, right=np.mean(r["final_returns"]))
                                for r in records])
             np.random.seed(0)  # rliable resamples with NumPy's global generator: the same figure every time
@@ -321,17 +345,28 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
                 steps = f"{len(reached)}/{len(records)}: {np.median(reached):,.0f}" if reached else f"0/{len(records)}"
             used = np.mean([r["env_steps"] for r in records])
             rows.append(f"| `{task}` | {name} | {len(records)} | {finals.mean():.2f} ± {finals.std():.2f} | "
-                        f"{used:,.0f} | {success} | {steps} |")
+                        f"{used:,.0f} | {success} | {steps} | {_median_steps(to_target[name])} |")
+        medians = {name: float(np.median(steps)) for name, steps in to_target.items()}
+        least = min(medians.values())
+        winners = ", ".join(name for name, m in medians.items() if m == least) if np.isfinite(least) else "-"
+        fastest.append(f"| `{task}` | {target:.2f} | " + " | ".join(
+            _median_steps(to_target[name]) if name in to_target else "not run" for name in ran)
+            + f" | {winners} |")
         if threshold is not None:
             ax.axhline(threshold, color="k", ls="--", lw=1)
-        ax.set_xlabel("environment steps")
+        ax.set_xscale("log")  # the methods part in the first tens of thousands of steps
+        ax.set_xlabel("environment steps (log scale)")
         ax.set_ylabel("return (10 episodes)")
         ax.set_title(f"{task}: mean and 95% CI over seeds", fontsize=9)
         ax.legend(fontsize=7)
         fig.savefig(folder / f"{task.removesuffix('-v0')}.png", dpi=100, bbox_inches="tight")
         plt.close(fig)
-    (folder / "table.md").write_text("\n".join(rows) + "\n")
-    print("\n".join(rows))
+    text = "\n".join(rows) + "\n\nEnv steps to 90% of the best final return of any method (the best method's mean " \
+        "over seeds; within 10% of it where it is negative): the first curve point at or above it, median over " \
+        "seeds, a run that never gets there counted as never (runs reaching it in brackets).\n\n" + \
+        "\n".join(fastest) + "\n"
+    (folder / "table.md").write_text(text)
+    print(text)
 
 
 def main() -> None:

@@ -42,6 +42,13 @@ def test_the_report_draws_the_finished_runs_and_refuses_none(compare, tmp_path):
     compare.report(tmp_path / "runs", tmp_path / "report", [TASK], ["parameter-pgpe", "sac"])
     table = (tmp_path / "report" / "table.md").read_text()
     assert f"| `{TASK}` | parameter-pgpe | 2 |" in table and "sac" not in table
+    records = [json.loads((tmp_path / "runs" / TASK / f"parameter-pgpe-seed{s}.json").read_text()) for s in (0, 1)]
+    target = compare.near_best({"parameter-pgpe": [np.mean(r["final_returns"]) for r in records]})
+    steps = compare.steps_to(records, target)
+    assert f"| `{TASK}` | {target:.2f} | {compare._median_steps(steps)} |" in table
+    assert compare.steps_to([{"curve": [[10, 1.0], [20, 5.0]]}], 4.0)[0] == 20
+    assert compare.steps_to([{"curve": [[10, 1.0]]}], 4.0)[0] == np.inf
+    assert compare.near_best({"a": [100.0], "b": [50.0]}) == 90.0 and compare.near_best({"a": [-50.0]}) == -55.0
     assert (tmp_path / "report" / f"{TASK.removesuffix('-v0')}.png").stat().st_size > 0
     with pytest.raises(SystemExit, match="no finished runs of sac"):
         compare.report(tmp_path / "runs", tmp_path / "empty", [TASK], ["sac"])
