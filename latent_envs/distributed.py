@@ -24,6 +24,7 @@ must be on a file system that every node sees.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import json
@@ -446,13 +447,18 @@ def run_grid(
     return outcomes  # type: ignore[return-value]
 
 
+#: the defaults of the grid run fields that have one
+_GRID_DEFAULTS = {f.name: f.default for f in dataclasses.fields(GridRun) if f.default is not dataclasses.MISSING}
+
+
 def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
     """Whether ``folder`` holds ``run`` finished; a ValueError if it holds another run (unless ``overwrite``)."""
     spec = folder / RUN_SPEC
     outputs = [name for name in OUTPUTS if (folder / name).exists()]
     if spec.exists():
         try:
-            same = read_json(spec, "grid run's settings") == asdict(run)
+            stored = read_json(spec, "grid run's settings")  # fields added since default to their defaults
+            same = isinstance(stored, dict) and {**_GRID_DEFAULTS, **stored} == asdict(run)
         except ValueError as error:
             if not overwrite:
                 raise ValueError(f"{error}; pass overwrite (--overwrite) to run it again") from None

@@ -327,3 +327,16 @@ def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
     while left := ray_processes & descendants(1):
         assert time.monotonic() < deadline, f"Ray processes {sorted(left)} outlived the grid"
         time.sleep(0.2)
+
+
+def test_a_grid_folder_written_before_the_budget_fields_holds_the_same_run(tmp_path):
+    from dataclasses import asdict
+
+    from latent_envs.distributed import RUN_SPEC, GridRun, _finished
+
+    run = GridRun("latent_envs/LatentMountainCarLeft-v0", seed=1)
+    older = {k: v for k, v in asdict(run).items() if k not in ("budget", "until_solved")}
+    (tmp_path / RUN_SPEC).write_text(json.dumps(older))
+    assert _finished(tmp_path, run, overwrite=False) is False  # the same run, not finished: no error
+    with pytest.raises(ValueError, match="holds another run"):
+        _finished(tmp_path, GridRun("latent_envs/LatentMountainCarLeft-v0", seed=1, budget=50_000), overwrite=False)

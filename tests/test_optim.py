@@ -376,10 +376,12 @@ def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the
 
 
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):
-    task = latent_envs.find_task("MountainCarStandard-v0")
+    standard = latent_envs.find_task("MountainCarStandard-v0")  # the quick trial's: the paper's Latent PGPE
+    assert search_settings(standard) == search_settings(standard, "paper")
+    task = latent_envs.find_task("MountainCarLeft-v0")
     out = tmp_path / "run"
-    assert main(["optimize", "--generations", "2", "--warm-start", "20", "--final-episodes", "1", "--quiet",
-                 "--out", str(out)]) == 0
+    assert main(["optimize", task.latent_env_id, "--generations", "2", "--warm-start", "20", "--final-episodes", "1",
+                 "--quiet", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algo"] == search_settings(task).algo == "cma"
     assert SearchSettings(**summary["settings"]) == search_settings(task).replace(generations=2, warm_start=20)
@@ -454,8 +456,8 @@ def test_until_solved_stops_at_the_first_evaluation_that_reaches_the_threshold(t
 
 
 def test_a_budget_below_one_generation_is_refused_naming_the_least(tmp_path, capsys):
-    with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 7,992 env steps \(8 episodes"):
-        optimize(out=tmp_path / "run", budget=5_000)
+    with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 3,996 env steps \(4 episodes"):
+        optimize(out=tmp_path / "run", budget=3_000)
     assert main(["optimize", "--budget", "0", "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "budget must be a positive integer" in capsys.readouterr().err
     assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--budget", "2000", "--until-solved",
