@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 import latent_envs
 
@@ -25,3 +26,20 @@ def random_decoder():
                        {"family": family, "size": size})
 
     return make
+
+
+@pytest.fixture(scope="session")
+def replay():
+    """Gymnasium's own loop: ``replay(env, policy, params, seed)`` plays one episode of policy
+    ``params`` (its module called per step) on ``env`` from ``reset(seed=seed)``: (return, length)."""
+
+    def play(env, policy, params, seed):
+        obs, _ = env.reset(seed=seed)
+        net, total, steps, done = policy.to_module(params), 0.0, 0, False
+        while not done:
+            with torch.no_grad():
+                obs, reward, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).numpy())
+            total, steps, done = total + reward, steps + 1, terminated or truncated
+        return total, steps
+
+    return play

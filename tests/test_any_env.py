@@ -9,7 +9,6 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
@@ -44,18 +43,6 @@ class DictReach(gym.Env):
 
 
 gym.register("test/DictReach-v0", entry_point=DictReach, max_episode_steps=30)
-
-
-def play(family, policy, params, seed):
-    """Gymnasium's own loop: one env, the policy module called per step."""
-    env = family.make_env()
-    obs, _ = env.reset(seed=seed)
-    net, total, steps, done = policy.to_module(params), 0.0, 0, False
-    while not done:
-        with torch.no_grad():
-            obs, reward, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).numpy())
-        total, steps, done = total + reward, steps + 1, terminated or truncated
-    return total, steps
 
 
 @pytest.fixture(scope="module")
@@ -101,14 +88,14 @@ def test_unbounded_dimensions_standardise_from_random_visits_and_dicts_flatten()
 
 
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5", "test/DictReach-v0"])
-def test_rollouts_equal_gymnasiums_loop_step_for_step(env_id):
+def test_rollouts_equal_gymnasiums_loop_step_for_step(env_id, replay):
     family, _ = profile_env(env_id, size="small", seed=0) if env_id != "Pendulum-v1" else profile_env(env_id)
     policy = latent_envs.policy_family(family, "small")
     params = policy.init(2, range(9))
     result = latent_envs.evaluate(env_id, params, policy=policy, episodes=2, seed=40, chunk_size=4)
     for i in range(9):
         for j in range(2):
-            assert play(family, policy, params[i], 40 + 2 * i + j) == (
+            assert replay(family.make_env(), policy, params[i], 40 + 2 * i + j) == (
                 result.returns[env_id][i, j], result.lengths[env_id][i, j])
 
 

@@ -6,7 +6,6 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -48,18 +47,6 @@ def run(tmp_path_factory, tasks):
     return out
 
 
-def play(env_id, policy, params, seed):
-    """Gymnasium's own loop over the task's env: the return and the length."""
-    env = gym.make(env_id)
-    obs, _ = env.reset(seed=seed)
-    net, total, steps, done = policy.to_module(params), 0.0, 0, False
-    while not done:
-        with torch.no_grad():
-            obs, reward, terminated, truncated, _ = env.step(net(torch.as_tensor(obs)).numpy())
-        total, steps, done = total + reward, steps + 1, terminated or truncated
-    return total, steps
-
-
 def test_the_task_env_rescores_the_env_passes_both_checkers_and_pickles(tasks):
     env = gym.make("any/HopperGymForward-v0")
     gym_check_env(env.unwrapped, skip_render_check=True)
@@ -78,17 +65,18 @@ def test_the_task_env_rescores_the_env_passes_both_checkers_and_pickles(tasks):
     assert copy.task.spec is tasks[1]
 
 
-def test_engine_rollouts_equal_the_task_env_step_for_step(tasks):
+def test_engine_rollouts_equal_the_task_env_step_for_step(tasks, replay):
     family, _ = profile_env("Pendulum-v1", seed=0)
     assert family.task_ids == ("Pendulum-v1", "any/PendulumUpright-v0")
     policy = latent_envs.policy_family(family, "small")
     params = policy.init(1, range(5))
     ids = ["Pendulum-v1", "any/PendulumUpright-v0"]
     result = latent_envs.evaluate(ids, params, policy=policy, episodes=2, seed=30, chunk_size=4)
+    task = "any/PendulumUpright-v0"
     for i in range(5):
         for j in range(2):
-            returns = result.returns["any/PendulumUpright-v0"][i, j], result.lengths["any/PendulumUpright-v0"][i, j]
-            assert play("any/PendulumUpright-v0", policy, params[i], 30 + 2 * i + j) == pytest.approx(returns)
+            returns = result.returns[task][i, j], result.lengths[task][i, j]
+            assert replay(gym.make(task), policy, params[i], 30 + 2 * i + j) == pytest.approx(returns)
     own = result.returns["Pendulum-v1"]
     assert not np.allclose(own, result.returns["any/PendulumUpright-v0"])
     with pytest.raises(ValueError, match="a task on a Gymnasium env outside the catalogue: pass its policy family"):
