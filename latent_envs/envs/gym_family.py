@@ -294,7 +294,11 @@ class GymFamily:
     def task_ids(self) -> tuple[str, ...]:
         """Its own task, the env's reward, named by the env id; then the user's own tasks on the env
         (:func:`~latent_envs.envs.registration.register_task`)."""
-        return (self.env_id, *(t.id for t in user_tasks() if t.family == self.env_id))
+        return tuple(self._tasks())
+
+    def _tasks(self) -> dict[str, TaskSpec]:
+        """Its tasks by id: its own, then the user's on its env (their ids are their env ids)."""
+        return {self.env_id: self.task, **{t.id: t for t in user_tasks() if t.family == self.env_id}}
 
     @property
     def id(self) -> str:
@@ -320,7 +324,7 @@ class GymFamily:
         """A ValueError unless ``env`` (adapted) is this family's env, or a task of the user's on it:
         its id and spaces."""
         own = env.spec.id if env.spec is not None else None
-        if own is not None and own != self.env_id and own not in [find_task(t).env_id for t in self.task_ids[1:]]:
+        if own is not None and own not in self.task_ids:
             raise ValueError(f"the env is {own}; the decoder's policies are for {self.env_id}")
         obs, act = env.observation_space.shape, env.action_space
         if obs != (self.observation_dim,) or act.shape != (self.action_dim,):
@@ -337,7 +341,7 @@ class GymFamily:
     def find_tasks(self, ids: Sequence[str]) -> list[TaskSpec]:
         """The tasks ``ids`` name, each its own (the env id) or a task of the user's on it; a
         ValueError otherwise."""
-        own = {self.env_id: self.task, **{t.id: t for t in user_tasks() if t.family == self.env_id}}
+        own = self._tasks()
         if not ids or not all(isinstance(i, str) and i in own for i in ids):
             raise ValueError(f"{self.env_id}'s tasks are {', '.join(own)}; got tasks {list(ids)}")
         return [own[i] for i in ids]
