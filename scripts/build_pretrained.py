@@ -60,7 +60,7 @@ class Spec:
 
 
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
-# then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores) last. Reacher uses 10k policies, not the
+# then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores); the robots of the zoo last. Reacher uses 10k policies, not the
 # paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
 # Every decoder trains at its family's catalogue rate (tasks/*.json "autoencoder_lr"): the paper's 1e-4 for
 # Mountain Car and Reacher; 1e-3 for Hopper and HalfCheetah, whose decoders collapse towards policies that act
@@ -75,6 +75,8 @@ SPECS = (
     + [Spec("hopper", "medium", k, lr=1e-3) for k in (5, 16)]
     + [Spec("pointmaze", "medium", 2)]
     + [Spec("mountaincar", "large", 2, float16=True)]
+    + [Spec("inverteddoublependulum", "medium", 3), Spec("pusher", "medium", 5), Spec("walker2d", "medium", 8),
+       Spec("ant", "medium", 8), Spec("swimmer", "medium", 5)]
 )
 
 

@@ -1,6 +1,7 @@
 import warnings
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -72,6 +73,34 @@ def test_mountain_car_standard_is_gymnasiums_mountain_car_bit_for_bit():
             ra, rb = ref.step(action), ours.step(action)
             assert np.array_equal(ra[0], rb[0]) and ra[1:4] == rb[1:4]
             if ra[2] or ra[3]:
+                break
+
+
+#: each family's task whose reward is its Gymnasium env's own, and that env (with the family's fixed keywords)
+STANDARD = [
+    ("SwimmerStandard-v0", "Swimmer-v5", {}),
+    ("Walker2dStandard-v0", "Walker2d-v5", {}),
+    ("AntStandard-v0", "Ant-v5", {"include_cfrc_ext_in_observation": False, "contact_cost_weight": 0.0}),
+    ("InvertedDoublePendulumStandard-v0", "InvertedDoublePendulum-v5", {}),
+    ("PusherStandard-v0", "Pusher-v5", {}),
+]
+
+
+@pytest.mark.parametrize("task,reference,kwargs", STANDARD)
+def test_standard_task_is_its_gymnasium_env_step_for_step(task, reference, kwargs):
+    """Observation, reward, termination and x-velocity equal Gymnasium's own env's, exactly."""
+    ours, ref = gym.make(f"latent_envs/{task}"), gym.make(reference, **kwargs)
+    for seed in range(2):
+        a, _ = ours.reset(seed=seed)
+        b, _ = ref.reset(seed=seed)
+        assert np.array_equal(a, b)
+        rng = np.random.default_rng(seed)
+        for _ in range(300):
+            action = rng.uniform(-1, 1, ours.action_space.shape).astype(np.float32)
+            sa, sb = ours.step(action), ref.step(action)
+            assert np.array_equal(sa[0], sb[0]) and sa[1:4] == sb[1:4]
+            assert sa[4].get("x_velocity") == sb[4].get("x_velocity")
+            if sa[2] or sa[3]:
                 break
 
 
@@ -157,13 +186,21 @@ def test_mujoco_features_read_the_joints_and_the_torso_from_mujoco(family):
     for _ in range(5):
         *_, info = env.step(env.action_space.sample())
     model, data = env.model, env.data
-    for j in range(model.njnt):
+    named = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)  # free and ball joints have no feature
+    for j in (j for j in range(model.njnt) if model.jnt_type[j] in named):
         name = model.joint(j).name
         assert info[f"{name}_pos"] == data.qpos[model.jnt_qposadr[j]], name
         assert info[f"{name}_vel"] == data.qvel[model.jnt_dofadr[j]], name
-    torso = {"hopper": "torso", "halfcheetah": "torso"}.get(family)
+    torso = {"hopper": "torso", "halfcheetah": "torso", "walker2d": "torso"}.get(family)
     if torso is not None:  # the body's origin after the step: its model position moved by the root joints
         height = model.body(torso).pos[2] + data.qpos[1] - model.qpos0[1]
         assert info["z"] == pytest.approx(height) and info["pitch"] == data.qpos[2]
     if family == "reacher":  # where Gymnasium's Reacher reads the fingertip
         assert (info["fingertip_x"], info["fingertip_y"]) == tuple(env.get_body_com("fingertip")[:2])
+    if family == "ant":  # the free torso's height
+        assert info["z"] == data.qpos[2]
+    if family == "pusher":  # where Gymnasium's Pusher reads the tip and the object
+        assert (info["tip_x"], info["tip_y"], info["tip_z"]) == tuple(env.get_body_com("tips_arm"))
+        assert (info["object_x"], info["object_y"]) == tuple(env.get_body_com("object")[:2])
+    if family == "inverteddoublependulum":  # where Gymnasium's pendulum reads its tip
+        assert (info["tip_x"], info["tip_y"]) == (data.site_xpos[0][0], data.site_xpos[0][2])

@@ -199,6 +199,11 @@ def test_mountaincar_matches_gymnasium_dynamics():
 # Reacher
 # ----------------------------------------------------------------------------------------
 
+def same_info(a: dict, b: dict) -> bool:
+    """Two steps' infos hold the same features (arrays, such as the action, compared by value)."""
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
 def tip_geometry(env):
     """Fingertip planar offset from the arm base, and mj_objectVelocity's linear velocity."""
     u = env.unwrapped
@@ -230,7 +235,7 @@ def test_reacher_shoulder_torque_spins_ccw_or_cw(sign):
     for _t in range(12):
         steps = [e.step(action) for e in envs]
         info = steps[0][4]
-        assert steps[1][4] == info and steps[2][4] == info  # same physics in every task
+        assert same_info(steps[1][4], info) and same_info(steps[2][4], info)  # same physics in every task
         for e, s in zip(envs, steps, strict=False):
             rewards[e].append(s[1])
         check_tip_features(ccw, info)
@@ -325,7 +330,8 @@ def test_reacher_fingertip_velocity_matches_mj_object_velocity():
 HOPPER_TASKS = ("HopperForward-v0", "HopperBackward-v0", "HopperStandstill-v0", "HopperJump-v0")
 
 
-def hopper_step_after(task: str, seed: int = 0, qpos_set=None, qvel_set=None, steps: int = 1):
+def step_after(task: str, seed: int = 0, qpos_set=None, qvel_set=None, steps: int = 1):
+    """The first ``steps`` zero-action steps of ``task`` from its reset state with some of ``qpos``/``qvel`` set."""
     env = make(task)
     u = env.unwrapped
     env.reset(seed=seed)
@@ -337,7 +343,7 @@ def hopper_step_after(task: str, seed: int = 0, qpos_set=None, qvel_set=None, st
     u.set_state(qpos, qvel)
     out = []
     for _ in range(steps):
-        out.append(env.step(np.zeros(3, dtype=np.float32)))
+        out.append(env.step(np.zeros(env.action_space.shape, dtype=np.float32)))
         if out[-1][2]:
             break
     return out
@@ -347,7 +353,7 @@ def hopper_step_after(task: str, seed: int = 0, qpos_set=None, qvel_set=None, st
 def test_hopper_forward_backward(vx):
     rewards = {}
     for task in HOPPER_TASKS:
-        (_, r, term, _, info), = hopper_step_after(task, qvel_set={0: vx})
+        (_, r, term, _, info), = step_after(task, qvel_set={0: vx})
         assert not term
         assert np.sign(info["x_velocity"]) == np.sign(vx)
         assert 0.8 * abs(vx) < abs(info["x_velocity"]) < 1.2 * abs(vx)
@@ -372,18 +378,18 @@ def test_hopper_standstill_zero_action():
 
 
 def test_hopper_jump_height():
-    (_, r, term, _, info), = hopper_step_after("HopperJump-v0", qpos_set={1: 1.5})
+    (_, r, term, _, info), = step_after("HopperJump-v0", qpos_set={1: 1.5})
     assert not term and info["z"] > 1.3 and r == 1.0
-    (_, r, term, _, info), = hopper_step_after("HopperJump-v0", qpos_set={1: 1.25})
+    (_, r, term, _, info), = step_after("HopperJump-v0", qpos_set={1: 1.25})
     assert not term and info["z"] < 1.3 and r == 0.0
 
 
 @pytest.mark.parametrize("qpos_set", [{2: 0.5}, {2: -0.5}, {1: 0.6}])
 def test_hopper_unhealthy_terminates_every_task(qpos_set):
     for task in HOPPER_TASKS:
-        healthy = hopper_step_after(task, steps=3)
+        healthy = step_after(task, steps=3)
         assert len(healthy) == 3 and not any(s[2] or s[4]["unhealthy"] for s in healthy)
-        (_, _, term, trunc, info), = hopper_step_after(task, qpos_set=qpos_set, steps=3)
+        (_, _, term, trunc, info), = step_after(task, qpos_set=qpos_set, steps=3)
         assert term and not trunc and info["unhealthy"]
 
 
@@ -438,7 +444,7 @@ def set_all(envs, qpos_set=None, qvel_set=None, zero_qvel=False):
 def step_all(envs):
     out = {task: env.step(np.zeros(6, dtype=np.float32)) for task, env in envs.items()}
     infos = [s[4] for s in out.values()]
-    assert all(i == infos[0] for i in infos)
+    assert all(same_info(i, infos[0]) for i in infos)
     assert not any(s[2] for s in out.values())  # HalfCheetah never terminates
     return {task: s[1] for task, s in out.items()}, infos[0]
 
@@ -551,3 +557,61 @@ def test_one_parser_reads_every_spelling_of_a_task_id():
     assert result.returns["latent_envs:latent_envs/HopperJump-v0"] is result.returns["HopperJump-v0"]
     with pytest.raises(KeyError):
         result.returns["latent_envs/LatentHopperJump-v0"]
+
+
+# ----------------------------------------------------------------------------------------
+# The zoo: Swimmer, Walker2d, Ant, InvertedDoublePendulum, Pusher
+# ----------------------------------------------------------------------------------------
+
+#: (task, qpos entries set, qvel entries set, the first zero-action step's reward, its termination)
+ZOO_STEPS = [
+    ("SwimmerForward-v0", {}, {0: 1.0}, 1.0, False),
+    ("SwimmerBackward-v0", {}, {0: 1.0}, 0.0, False),
+    ("SwimmerTurnLeft-v0", {}, {2: 2.0}, 1.0, False),  # the heading's hinge, counter-clockwise
+    ("SwimmerTurnRight-v0", {}, {2: 2.0}, 0.0, False),
+    ("SwimmerTurnRight-v0", {}, {2: -2.0}, 1.0, False),
+    ("Walker2dForward-v0", {}, {0: 3.0}, 1.0, False),
+    ("Walker2dBackward-v0", {}, {0: 3.0}, 0.0, False),
+    ("Walker2dJump-v0", {1: 1.6}, {}, 1.0, False),
+    ("Walker2dJump-v0", {}, {}, 0.0, False),
+    ("Walker2dStandstill-v0", {1: 0.5}, {}, 1.0, True),  # fallen: unhealthy ends every task
+    ("AntForward-v0", {}, {0: 3.0}, 1.0, False),
+    ("AntBackward-v0", {}, {0: 3.0}, 0.0, False),
+    ("AntTurnLeft-v0", {}, {5: 3.0}, 1.0, False),  # the torso's angular velocity about its (upright) z axis
+    ("AntTurnRight-v0", {}, {5: 3.0}, 0.0, False),
+    ("AntTurnRight-v0", {}, {5: -3.0}, 1.0, False),
+    ("AntForward-v0", {2: 1.2}, {}, 0.0, True),  # torso above 1: unhealthy
+    ("InvertedDoublePendulumLeft-v0", {0: -0.5}, {}, 1.0, False),
+    ("InvertedDoublePendulumRight-v0", {0: -0.5}, {}, 0.0, False),
+    ("InvertedDoublePendulumRight-v0", {1: 1.2}, {}, 0.0, True),  # the first pole tilted: the tip falls below 1
+    ("PusherReachHigh-v0", {1: -0.52}, {}, 1.0, False),  # shoulder lifted
+    ("PusherReachLeft-v0", {0: 1.5}, {}, 1.0, False),  # shoulder panned left
+    ("PusherReachRight-v0", {0: -2.0}, {}, 1.0, False),
+    ("PusherReachLeft-v0", {}, {}, 0.0, False),
+]
+
+
+@pytest.mark.parametrize("task,qpos_set,qvel_set,reward,terminated", ZOO_STEPS)
+def test_zoo_task_rewards_the_behaviour_it_names(task, qpos_set, qvel_set, reward, terminated):
+    (_, r, term, trunc, info), = step_after(task, qpos_set=qpos_set, qvel_set=qvel_set)
+    assert (r, term, trunc) == (reward, terminated, False), info
+
+
+def test_ant_heading_turns_with_the_torso():
+    from latent_envs.envs.ant import heading
+
+    yaw = np.linspace(-3.0, 3.0, 13)
+    quaternions = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=-1)  # rotations about z
+    qpos = np.concatenate([np.zeros((13, 3)), quaternions], axis=-1)
+    assert np.allclose(heading(qpos), yaw)
+
+
+def test_pusher_touch_reads_the_tip_to_object_distance():
+    env = make("PusherTouch-v0")
+    u = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        _, r, *_, info = env.step(rng.uniform(-1, 1, 7).astype(np.float32))
+        distance = np.linalg.norm(u.get_body_com("object") - u.get_body_com("tips_arm"))
+        assert info["tip_object_distance"] == distance and r == float(distance < 0.1)

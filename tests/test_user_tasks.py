@@ -39,9 +39,9 @@ def tasks():
             gym.registry.pop(env_id)
 
 
-def gym_returns(env_id: str, params: np.ndarray, seed: int) -> list[float]:
+def gym_returns(env_id: str, params: np.ndarray, seed: int, family: str = "hopper") -> list[float]:
     """One episode per policy through ``gym.make(env_id)``, policy ``i`` reset with ``seed + i``."""
-    family = latent_envs.policy_family("hopper", "medium")
+    family = latent_envs.policy_family(family, "medium")
     env, returns = gym.make(env_id), []
     for i, p in enumerate(params):
         obs, _ = env.reset(seed=seed + i)
@@ -94,6 +94,32 @@ def test_its_latent_twin_steps_searches_and_pickles(tmp_path, tasks):
                    final_episodes=2, curve_episodes=0, progress=False)
     assert np.isfinite(run.final_return) and run.env_steps > 0
     assert pickle.loads(pickle.dumps(back)) is back
+
+
+def effort(features, terminated):
+    """A reward of one's own that charges for control: minus the squared action (every MuJoCo family's ``action``)."""
+    action = np.float64(features["action"])  # float64 arithmetic whatever the dtype the action came in
+    return -(action * action).sum(axis=-1)
+
+
+@pytest.mark.parametrize("family", ["swimmer", "walker2d", "ant", "inverteddoublependulum", "pusher"])
+def test_a_task_of_ones_own_on_a_zoo_robot_runs_in_the_engine_as_in_its_env_and_its_latent_twin(family):
+    ends = latent_envs.load_family(family).tasks
+    spec = latent_envs.register_task(f"zoo/{family}Effort-v0", family, reward=effort,
+                                     terminates_when=next(iter(ends.values())).terminates_when)
+    try:
+        params = latent_envs.policy_family(family, "medium").init(0, range(2))
+        result = latent_envs.evaluate(spec.env_id, params, seed=3, progress=False)
+        assert result.returns[spec.env_id][:, 0].tolist() == gym_returns(spec.env_id, params, 3, family)
+        assert result.returns[spec.env_id].max() < 0
+        env = gym.make(spec.latent_env_id)  # the family's bundled decoder
+        env.reset(seed=0)
+        _, reward, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        assert reward < 0
+    finally:
+        catalogue._USER_TASKS.pop(spec.id)
+        for env_id in (spec.env_id, spec.latent_env_id):
+            gym.registry.pop(env_id)
 
 
 def test_a_pickled_task_registers_itself_in_a_fresh_process(tasks):

@@ -65,11 +65,12 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
         return {**super().feature_params(model, dt), "torso_z": float(model.body("torso").pos[2] - model.qpos0[1])}
 
     @staticmethod
-    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.concatenate([qpos[..., 1:], qvel], axis=-1)
+    def observe(state: State) -> np.ndarray:
+        return np.concatenate([state["qpos"][..., 1:], state["qvel"]], axis=-1)
 
     @staticmethod
-    def start_memory(qpos: np.ndarray, qvel: np.ndarray) -> Memory:
+    def start_memory(state: State) -> Memory:
+        qpos = state["qpos"]
         zeros = np.zeros(qpos.shape[:-1])
         return {"pitch0": qpos[..., 2].copy(), "front_turns": zeros, "back_turns": zeros}
 

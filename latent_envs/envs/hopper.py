@@ -59,8 +59,8 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
         super().__init__(task, **kwargs)
 
     @staticmethod
-    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.concatenate([qpos[..., 1:], np.clip(qvel, -10, 10)], axis=-1)
+    def observe(state: State) -> np.ndarray:
+        return np.concatenate([state["qpos"][..., 1:], np.clip(state["qvel"], -10, 10)], axis=-1)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:

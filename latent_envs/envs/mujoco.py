@@ -2,16 +2,19 @@
 
 A family subclasses Gymnasium's own env (``HopperEnv``, ...) for its model, reset and
 rendering, and :class:`MujocoTaskEnv` for the behavioural step. It writes its observation and
-features once, as static functions of ``qpos``/``qvel`` (and any derived MjData fields it names
-in ``derived_fields``) with any leading batch shape: they index the last axes (``qpos[..., 0]``)
-and reduce over ``axis=-1``. :class:`MujocoSimulator` calls them with the ``(n, ...)`` fields of
-the running episodes of a ``Batch``; the env with its own ``MjData`` fields, unbatched, so that
-its features are numpy scalars and a step pays scalar operations, not array calls. ``Batch``
-steps are bit-identical to ``mj_step`` on one ``MjData``, so the two paths agree exactly.
+features once, as static functions of a :data:`State` -- ``qpos``, ``qvel`` and any derived
+MjData fields it names in ``derived_fields`` -- with any leading batch shape: they index the last
+axes (``qpos[..., 0]``) and reduce over ``axis=-1``. :class:`MujocoSimulator` calls them with the
+``(n, ...)`` fields of the running episodes of a ``Batch``; the env with its own ``MjData``
+fields, unbatched, so that its features are numpy scalars and a step pays scalar operations, not
+array calls. ``Batch`` steps are bit-identical to ``mj_step`` on one ``MjData``, and its derived
+fields lag one substep behind the state as ``MjData``'s do after ``mj_step``, so the two paths
+agree exactly. A step's ``before`` state is the ``after`` state of the step before it (at reset:
+the state ``mj_forward`` computes there), and ``after`` also holds the step's ``action``.
 
-Besides a family's own features, every step measures each hinge and slide joint of the model by
-its name: ``<joint>_pos`` and ``<joint>_vel`` (:func:`joint_features`), so that a task of one's
-own can read any joint.
+Besides a family's own features, every step measures the ``action`` and each hinge and slide
+joint of the model by its name: ``<joint>_pos`` and ``<joint>_vel`` (:func:`joint_features`), so
+that a task of one's own can read any joint or charge for control.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ from .base import Simulator, Slots, Task, TaskEnv
 from .catalogue import load_family
 from .rewards import Features
 
-State = Mapping[str, np.ndarray]  # "qpos" ([n,] nq), "qvel" ([n,] nv) and the family's derived fields
+#: "qpos" ([n,] nq), "qvel" ([n,] nv), the family's derived fields and, after a step, its "action" ([n,] nu)
+State = Mapping[str, np.ndarray]
 Memory = dict[str, np.ndarray]  # per-episode quantities a family carries between steps
 
 
@@ -105,7 +109,7 @@ class MujocoDefinition:
     derived_fields: ClassVar[tuple[str, ...]] = ()
 
     @staticmethod
-    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    def observe(state: State) -> np.ndarray:
         raise NotImplementedError
 
     @staticmethod
@@ -113,7 +117,7 @@ class MujocoDefinition:
         raise NotImplementedError
 
     @staticmethod
-    def start_memory(qpos: np.ndarray, qvel: np.ndarray) -> Memory:
+    def start_memory(state: State) -> Memory:
         return {}
 
     @classmethod
@@ -123,9 +127,11 @@ class MujocoDefinition:
     @classmethod
     def features(cls, before: State, after: State, memory: Memory,
                  params: Mapping[str, Any]) -> tuple[Features, Memory]:
-        """A step's features: the joints' (:func:`joint_features`) and the family's (:meth:`measure`)."""
+        """A step's features: its action, the joints' (:func:`joint_features`) and the family's
+        (:meth:`measure`)."""
         features, memory = cls.measure(before, after, memory, params)
-        return {**joint_features(after["qpos"], after["qvel"], params["joints"]), **features}, memory
+        joints = joint_features(after["qpos"], after["qvel"], params["joints"])
+        return {**joints, **features, "action": after["action"]}, memory
 
     #: ``control(qvel, actions) -> (qvel, ctrl)``, applied before each physics step, for a family
     #: whose env clips the state or the action first; None: ``ctrl = actions``
@@ -136,8 +142,11 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
     """Mixin that turns a Gymnasium MuJoCo env into a behavioural task env.
 
     Subclasses set ``family`` and implement :meth:`observe`, :meth:`measure`, and optionally
-    :meth:`start_memory`, :meth:`feature_params` and ``derived_fields``.
+    :meth:`start_memory`, :meth:`feature_params`, ``derived_fields`` and ``env_kwargs``.
     """
+
+    #: keywords of the Gymnasium env's constructor that the family fixes (Ant: no contact forces)
+    env_kwargs: ClassVar[Mapping[str, Any]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -150,20 +159,24 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
         self.task = Task.from_id(task, self.family)
         check_render_kwargs(type(self), kwargs)
         with compiler_warnings():
-            super().__init__(**kwargs)  # the Gymnasium env
+            super().__init__(**self.env_kwargs, **kwargs)  # the Gymnasium env
         utils.EzPickle.__init__(self, task, **kwargs)
         dim = load_family(self.family).observation_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float64)
         self._params = self.feature_params(self.model, self.dt)
+        self._names = ("qpos", "qvel", *self.derived_fields)
         self._memory: Memory | None = None  # set by reset
 
     # -- Gymnasium env: one state, without a batch axis ---------------------------------------
+    def _state(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self.data, name) for name in self._names}
+
     def _get_obs(self) -> np.ndarray:
-        return self.observe(self.data.qpos, self.data.qvel)
+        return self.observe(self._state())
 
     def reset_model(self) -> np.ndarray:
         obs = super().reset_model()
-        self._memory = self.start_memory(self.data.qpos, self.data.qvel)
+        self._memory = self.start_memory(self._state())
         return obs
 
     @property
@@ -171,9 +184,9 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
         return self._memory is not None
 
     def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
-        before = {"qpos": self.data.qpos.copy()}
+        before = {name: value.copy() for name, value in self._state().items()}
         self.do_simulation(action, self.frame_skip)
-        after = {name: getattr(self.data, name) for name in ("qpos", "qvel", *self.derived_fields)}
+        after = {**self._state(), "action": np.array(action)}  # a copy: the caller may reuse its array
         features, self._memory = self.features(before, after, self._memory, self._params)
         if self.render_mode == "human":
             self.render()
@@ -184,7 +197,8 @@ class MujocoSimulator(Simulator):
     """Episode slots of a :class:`MujocoTaskEnv` family on one ``mujoco.batch.Batch``.
 
     Initial states come from a reference env's own ``reset(seed=...)``, so an episode starts
-    exactly where ``env.reset(seed=...)`` does. The policy forward between steps runs on one
+    exactly where ``env.reset(seed=...)`` does (a family with derived fields gets them computed
+    there by ``mj_forward``, as Gymnasium's ``set_state`` does). The policy forward between steps runs on one
     torch thread: torch's spinning OpenMP workers and MuJoCo's threads slow each other down
     several-fold when both take every core.
     """
@@ -209,23 +223,29 @@ class MujocoSimulator(Simulator):
         for slot, seed in zip(slots, seeds, strict=False):
             self._env.reset(seed=int(seed))
             qpos[slot], qvel[slot] = data.qpos, data.qvel
-        fresh = self.env_cls.start_memory(qpos[slots], qvel[slots])
+        if self.env_cls.derived_fields:
+            self._batch.forward(ids=slots)
+        fresh = self.env_cls.start_memory(self._state(slots))
         for name, value in fresh.items():
             if name not in self._memory:
                 self._memory[name] = np.zeros((self.capacity, *value.shape[1:]), dtype=value.dtype)
             self._memory[name][slots] = value
 
+    def _state(self, slots: Slots) -> dict[str, np.ndarray]:
+        return {name: self._fields[name][slots] for name in self._names}  # copies, but for a slice
+
     def observe(self, slots: Slots) -> np.ndarray:
-        return self.env_cls.observe(self._fields["qpos"][slots], self._fields["qvel"][slots])
+        return self.env_cls.observe(self._state(slots))
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
-        before = {"qpos": self._fields["qpos"][slots].copy()}
+        before = {name: value.copy() if isinstance(slots, slice) else value for name, value in self._state(slots).items()}
+        ctrl = actions
         if self.env_cls.control is not None:
-            qvel, actions = self.env_cls.control(self._fields["qvel"][slots], actions)
+            qvel, ctrl = self.env_cls.control(self._fields["qvel"][slots], actions)
             self._fields["qvel"][slots] = qvel
-        self._fields["ctrl"][slots] = actions
+        self._fields["ctrl"][slots] = ctrl
         self._batch.step(ids=None if isinstance(slots, slice) else slots, nstep=self._env.frame_skip)
-        after = {name: self._fields[name][slots] for name in self._names}
+        after = {**self._state(slots), "action": actions}
         memory = {name: value[slots] for name, value in self._memory.items()}
         features, memory = self.env_cls.features(before, after, memory, self._params)
         for name, value in memory.items():

@@ -113,8 +113,8 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
 
     # -- the family's batched definition --------------------------------------------------------
     @staticmethod
-    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        return np.concatenate([qpos, qvel], axis=-1)
+    def observe(state: State) -> np.ndarray:
+        return np.concatenate([state["qpos"], state["qvel"]], axis=-1)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
@@ -139,7 +139,7 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
 
     # -- Gymnasium env ----------------------------------------------------------------------------
     def _get_obs(self) -> np.ndarray:
-        return self.observe(self.data.qpos, self.data.qvel)
+        return self.observe({"qpos": self.data.qpos, "qvel": self.data.qvel})
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -153,7 +153,8 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
 
     def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
         self.maze.step(action)
-        features, _ = self.features({}, {"qpos": self.data.qpos, "qvel": self.data.qvel}, {}, self._params)
+        after = {"qpos": self.data.qpos, "qvel": self.data.qvel, "action": np.array(action)}
+        features, _ = self.features({}, after, {}, self._params)
         return self._get_obs(), features
 
     def render(self) -> np.ndarray | None:

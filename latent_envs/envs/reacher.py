@@ -79,9 +79,9 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
         }
 
     @staticmethod
-    def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        theta = qpos[..., :2]
-        return np.concatenate([np.cos(theta), np.sin(theta), qvel[..., :2]], axis=-1)
+    def observe(state: State) -> np.ndarray:
+        theta = state["qpos"][..., :2]
+        return np.concatenate([np.cos(theta), np.sin(theta), state["qvel"][..., :2]], axis=-1)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
