@@ -60,8 +60,8 @@ class Spec:
 
 
 # In build order: the quick Mountain Car ones, then the decoders the latent tasks use by default,
-# then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores); the robots of the zoo last. Reacher uses 10k policies, not the
-# paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
+# then the rest; the Large one (50 epochs of 1.3-2.5 minutes on 2 cores); the robots of the zoo last. Reacher
+# uses 10k policies, not the paper's 100k (CPU budget: 50 epochs over 100k Reacher policies take hours on 2 cores).
 # Every decoder trains at its family's catalogue rate (tasks/*.json "autoencoder_lr"): the paper's 1e-4 for
 # Mountain Car and Reacher; 1e-3 for Hopper and HalfCheetah, whose decoders collapse towards policies that act
 # alike in every state at 1e-4 (benchmarks/learning_rate.py, docs/pretraining.md). Those were built with an explicit

@@ -238,7 +238,8 @@ class MujocoSimulator(Simulator):
         return self.env_cls.observe(self._state(slots))
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
-        before = {name: value.copy() if isinstance(slots, slice) else value for name, value in self._state(slots).items()}
+        state = self._state(slots)
+        before = {name: value.copy() for name, value in state.items()} if isinstance(slots, slice) else state
         ctrl = actions
         if self.env_cls.control is not None:
             qvel, ctrl = self.env_cls.control(self._fields["qvel"][slots], actions)
