@@ -57,7 +57,9 @@ PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed
 LOCOMOTION_TASKS = ("HopperForward-v0", "HopperBackward-v0", "HopperStandstill-v0", "HopperJump-v0",
                     "HalfCheetahForward-v0", "HalfCheetahBackward-v0", "HalfCheetahFrontflip-v0",
                     "HalfCheetahBackflip-v0")  # in no figure of the paper
-TASK_GROUPS = {"paper": PAPER_TASKS, "locomotion": LOCOMOTION_TASKS}
+ZOO_FAMILIES = ("swimmer", "walker2d", "ant", "inverteddoublependulum", "pusher")
+ZOO_TASKS = tuple(task for family in ZOO_FAMILIES for task in latent_envs.load_family(family).task_ids)  # in no paper
+TASK_GROUPS = {"paper": PAPER_TASKS, "locomotion": LOCOMOTION_TASKS, "zoo": ZOO_TASKS}
 METHODS = ("latent-pgpe", "latent-default", "parameter-pgpe", "ppo", "sac", "td3", "ddpg")
 CURVE_EPISODES, FINAL_EPISODES, CURVE_POINTS = 10, 100, 50
 KEPT = "benchmarks/results/compare"  # the records kept in the repository
@@ -372,7 +374,8 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["paper"], help="task ids, or 'paper' (the paper's 8, the "
-                        "default) and 'locomotion' (the 8 Hopper and HalfCheetah tasks)")
+                        "default), 'locomotion' (the 8 Hopper and HalfCheetah tasks) and 'zoo' (the tasks of "
+                        f"{', '.join(ZOO_FAMILIES)})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help="methods (see the docstring)")
     parser.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds and ranges (default 0-9)")
     parser.add_argument("--out", default=KEPT, help="one JSON per run (the report's records are kept "

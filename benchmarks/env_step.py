@@ -23,6 +23,11 @@ PAIRS = (
     ("Reacher-v5", "latent_envs/ReacherSpeed-v0"),
     ("Hopper-v5", "latent_envs/HopperForward-v0"),
     ("HalfCheetah-v5", "latent_envs/HalfCheetahForward-v0"),
+    ("Swimmer-v5", "latent_envs/SwimmerStandard-v0"),
+    ("Walker2d-v5", "latent_envs/Walker2dStandard-v0"),
+    ("Ant-v5", "latent_envs/AntStandard-v0"),
+    ("InvertedDoublePendulum-v5", "latent_envs/InvertedDoublePendulumStandard-v0"),
+    ("Pusher-v5", "latent_envs/PusherStandard-v0"),
 )
 
 
@@ -47,15 +52,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="rounds per env (the median is reported)")
     args = parser.parse_args()
     print(f"{args.steps:,} random-action steps, median of {args.rounds} alternating rounds")
-    print(f"| {'Gymnasium id':<26} | {'env-steps/s':>11} | {'latent-envs id':<36} | {'env-steps/s':>11} | ratio |")
-    print(f"|{'-' * 28}|{'-' * 12}:|{'-' * 38}|{'-' * 12}:|------:|")
+    print(f"| {'Gymnasium id':<26} | {'env-steps/s':>11} | {'latent-envs id':<46} | {'env-steps/s':>11} | ratio |")
+    print(f"|{'-' * 28}|{'-' * 12}:|{'-' * 48}|{'-' * 12}:|------:|")
     for theirs, ours in PAIRS:
         rates: dict[str, list[float]] = {theirs: [], ours: []}
         for _ in range(args.rounds):
             for env_id in (theirs, ours):
                 rates[env_id].append(steps_per_second(env_id, args.steps))
         a, b = (statistics.median(rates[i]) for i in (theirs, ours))
-        print(f"| {theirs:<26} | {a:>11,.0f} | {ours:<36} | {b:>11,.0f} | {b / a:>5.2f} |", flush=True)
+        print(f"| {theirs:<26} | {a:>11,.0f} | {ours:<46} | {b:>11,.0f} | {b / a:>5.2f} |", flush=True)
 
 
 if __name__ == "__main__":
