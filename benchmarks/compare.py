@@ -51,6 +51,7 @@ from latent_envs._io import atomic_write
 from latent_envs.distributed import connect, parse_seeds
 from latent_envs.optim import PAPER_SETTINGS, PGPE, search_settings
 from latent_envs.optim.optimize import EVAL_SEED, optimize
+from latent_envs.optim.settings import changed_settings
 
 PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0",
                "ReacherSpeed-v0", "ReacherClockwise-v0", "ReacherCounterClockwise-v0", "ReacherRadial-v0")
@@ -246,7 +247,7 @@ def run(tasks: list[str], names: list[str], seeds: list[int], out: Path, scale: 
             _check(t, name)
     todo = [(t, m, s, out / t / f"{m}-seed{s}.json") for t in tasks for m in names for s in seeds]
     stale = [job for job in todo if job[3].exists()
-             and json.loads(job[3].read_text()).get("settings") != method_settings(job[0], job[1], scale)]
+             and changed_settings(json.loads(job[3].read_text()).get("settings", {}), method_settings(*job[:2], scale))]
     todo = [job for job in todo if not job[3].exists()] + stale
     print(f"{len(todo)} runs to do in {out}/" + (f" ({len(stale)} of them finished with other settings)"
                                                  if stale else ""))

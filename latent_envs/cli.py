@@ -176,6 +176,7 @@ def _optimize(args: argparse.Namespace) -> int:
         settings=args.settings,
         budget=args.budget,
         until_solved=args.until_solved,
+        refine=args.refine,
     )
     stopped = {"budget": " (the budget's end)", "solved": " (solved)"}.get(result.stopped, "")
     print(f"{result.algo} on {result.env_id} with decoder {result.decoder}: {result.env_steps:,} env steps used"
@@ -196,7 +197,7 @@ def _grid(args: argparse.Namespace) -> int:
     _check_counts(args, generations=1, final_episodes=1, num_cpus=1, warm_start=0)
     runs = grid(args.tasks, args.algorithms, parse_seeds(args.seeds), decoder=args.decoder,
                 generations=args.generations, final_episodes=args.final_episodes, warm_start=args.warm_start,
-                settings=args.settings, budget=args.budget, until_solved=args.until_solved)
+                settings=args.settings, budget=args.budget, until_solved=args.until_solved, refine=args.refine)
     outcomes = run_grid(runs, args.out, address=args.address, num_cpus=args.num_cpus, overwrite=args.overwrite,
                         progress=not args.quiet, gym_packages=args.gym_packages)
     print(f"{'run':<48}{'status':>10}{'final return':>14}")
@@ -238,7 +239,7 @@ def _device_option(parser: argparse.ArgumentParser, what: str) -> None:
 def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> None:
     """``--settings`` and the options that change them: ``--algo`` (with ``algo``), ``--generations``,
     ``--warm-start``."""
-    from .optim.settings import ALGOS, SETTINGS
+    from .optim.settings import ALGOS, REFINE, SETTINGS
 
     parser.add_argument("--settings", choices=SETTINGS, default="default",
                         help="the task's default search (a warm start, then CMA-ES) or the paper's Latent PGPE")
@@ -253,6 +254,9 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
                         "selection); it stops with the solution it holds (default: the settings' generations)")
     parser.add_argument("--until-solved", action="store_true",
                         help="stop once the solution's evaluation reaches the task's reward_threshold")
+    parser.add_argument("--refine", choices=(*REFINE, "none"),
+                        help="then go on in the decoded policy's weights (Parameter PGPE from the latent solution; "
+                        "default: the settings')")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -49,7 +49,7 @@ from .envs.family import Family, resolve_family
 from .envs.gym_family import import_gym_packages
 from .latent.decoder import load_decoder
 from .optim.optimize import EVAL_SEED, OUTPUTS, latent_ids, optimize, resolve_settings
-from .optim.settings import ALGOS, SETTINGS, SearchSettings
+from .optim.settings import ALGOS, REFINE, SETTINGS, SearchSettings, changed_settings
 from .pretraining.dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
 from .pretraining.probes import probe_states
 from .rollout.engine import Evaluation, episode_seeds, evaluate, resolve_policy, resolve_tasks
@@ -322,6 +322,7 @@ class GridRun:
     settings: str = "default"
     budget: int | None = None
     until_solved: bool = False
+    refine: str | None = None  #: ``None``: the settings'; ``"none"``: no refinement
 
     def __post_init__(self) -> None:
         try:
@@ -339,11 +340,14 @@ class GridRun:
             object.__setattr__(self, "budget", check_integer("budget", self.budget))
         if not isinstance(self.until_solved, bool):
             raise ValueError(f"until_solved must be a bool, got {self.until_solved!r}")
+        if self.refine is not None and self.refine not in (*REFINE, "none"):
+            raise ValueError(f"unknown refinement {self.refine!r}; known: {', '.join(REFINE)}, none")
 
     @property
     def name(self) -> str:
         """Its folder in the grid: ``<Task>[-<decoder>]-<search>-seed<seed>``, the search being
-        the settings' name, the algorithm's, or both (``cma``, ``paper``, ``pgpe-paper``)."""
+        the settings' name, the algorithm's, or both (``cma``, ``paper``, ``pgpe-paper``), and a
+        refinement's (``cma-refine-weights``)."""
         task = latent_ids(self.env_id)[1] if names_task(self.env_id) else self.env_id
         decoder = ""
         if self.decoder is not None:
@@ -351,6 +355,8 @@ class GridRun:
             decoder = "-" + (path.parent.name if path.suffix in (".json", ".safetensors") else path.name)
         search = "-".join(x for x in (self.algo, None if self.algo and self.settings == "default" else self.settings)
                           if x)
+        if self.refine is not None:
+            search = f"{search}-refine-{self.refine}"
         return safe_name(f"{task.removesuffix('-v0')}{decoder}-{search}-seed{self.seed}")
 
 
@@ -371,7 +377,7 @@ def grid(tasks: Sequence[str], algorithms: Sequence[str] | None = None, seeds: S
          **fields: Any) -> list[GridRun]:
     """Every ``(task, algorithm, seed)`` as a :class:`GridRun` (no ``algorithms``: the settings');
     ``fields`` are the others, shared by all (``decoder``, ``generations``, ``final_episodes``,
-    ``curve_episodes``, ``warm_start``, ``settings``, ``budget``, ``until_solved``)."""
+    ``curve_episodes``, ``warm_start``, ``settings``, ``budget``, ``until_solved``, ``refine``)."""
     return [GridRun(t, a, s, **fields) for t, a, s in itertools.product(tasks, algorithms or [None], seeds)]
 
 
@@ -477,7 +483,7 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
     if not isinstance(ran, dict):
         return False
     now = asdict(_run_settings(run))
-    changed = [f"{k} {ran.get(k)!r} -> {v!r}" for k, v in now.items() if ran.get(k) != v]
+    changed = changed_settings(ran, now)
     if changed and not overwrite:
         raise ValueError(f"{folder} ran with other search settings than {run.settings!r} gives now "
                          f"({', '.join(changed)}); use another grid folder or pass overwrite (--overwrite)")
@@ -486,12 +492,12 @@ def _finished(folder: Path, run: GridRun, overwrite: bool) -> bool:
 
 def _run_settings(run: GridRun) -> SearchSettings:
     """The search settings ``run`` runs with now: its settings' name resolved for its task (or for
-    its decoder's env outside the catalogue), with its ``algo``, ``generations`` and ``warm_start``."""
+    its decoder's env outside the catalogue), with its ``algo``, ``generations``, ``warm_start`` and ``refine``."""
     if names_task(run.env_id):
         task: Any = find_task(latent_ids(run.env_id)[1])
     else:
         task = load_decoder(_absolute(run.decoder)).family.spec
-    return resolve_settings(run.settings, task, run.algo, run.generations, run.warm_start)
+    return resolve_settings(run.settings, task, run.algo, run.generations, run.warm_start, run.refine)
 
 
 def _absolute(decoder: str | None) -> str | None:
@@ -508,7 +514,7 @@ def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[Ta
     path = Path(folder)
     optimize(run.env_id, decoder, run.algo, run.generations, run.seed, path, final_episodes=run.final_episodes,
              curve_episodes=run.curve_episodes, progress=False, overwrite=True, warm_start=run.warm_start,
-             settings=run.settings, budget=run.budget, until_solved=run.until_solved)
+             settings=run.settings, budget=run.budget, until_solved=run.until_solved, refine=run.refine)
     return _summary(path)
 
 

@@ -466,3 +466,58 @@ def test_a_budget_below_one_generation_is_refused_naming_the_least(tmp_path, cap
     assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--budget", "2000", "--out", str(tmp_path / "ok"),
                  "--quiet"]) == 0
     assert "env steps used (the budget's end)" in capsys.readouterr().out
+
+
+class _Quadratic:
+    """A stand-in for the latent vector env in the refinement: policy weights scored by ``-|w - target|^2``."""
+
+    task_id, episodes = "quadratic", 1
+
+    def __init__(self, target: np.ndarray):
+        self.target, self.steps = target, 0
+
+    def evaluate_params(self, params, seeds, episodes):
+        returns = -((np.asarray(params, np.float64) - self.target) ** 2).sum(axis=1)
+        self.steps += len(params) * episodes
+        return type("Evaluation", (), {"returns": {"quadratic": np.repeat(returns[:, None], episodes, axis=1)},
+                                       "lengths": {"quadratic": np.ones((len(params), episodes), int)}})()
+
+
+@pytest.mark.parametrize("at_optimum", [False, True])
+def test_the_refinement_climbs_in_weight_space_and_never_returns_worse_than_its_start(at_optimum):
+    from latent_envs.optim.optimize import _Budget, _refine
+
+    target = np.linspace(-1, 1, 12)
+    start = (target if at_optimum else target + 1.0).astype(np.float32)
+    env, rows = _Quadratic(target), []
+    settings = SearchSettings(algo="cma", refine="weights", refine_generations=60, warm_episodes=2)
+    pgpe = {"popsize": 10, "std_init": 0.3, "center_lr": 0.1, "std_lr": 0.1, "center_lr_final": 0.1, "generations": 60}
+    best, stopped = _refine(env, settings, pgpe, 0, lambda rewards, steps, solution: rows.append(solution),
+                            start, _Budget(None, 1, 1))
+    assert stopped is None and len(rows) == 61  # 60 generations, then the comparison
+    if at_optimum:  # every step away from the optimum is worse: the start is kept
+        np.testing.assert_array_equal(best, start)
+    else:
+        assert ((best - target) ** 2).sum() < 0.5 * ((start - target) ** 2).sum()
+
+
+def test_a_refined_search_runs_from_the_cli_and_a_grid_within_its_budget(tmp_path, capsys):
+    settings = RESTARTING.replace(restarts=0, refine="weights", refine_generations=3)
+    result = optimize("latent_envs/LatentReacherSpeed-v0", seed=1, out=tmp_path / "run", final_episodes=2,
+                      curve_episodes=1, settings=settings)
+    assert len(result.curve) == 1 + 3 + 3 + 1  # the warm start, 3 latent and 3 weight generations, the comparison
+    stored = np.load(tmp_path / "run" / "solution.npz")
+    np.testing.assert_array_equal(stored["params"], result.params)
+    budgeted = optimize("latent_envs/LatentReacherSpeed-v0", seed=1, out=tmp_path / "b", final_episodes=2,
+                        curve_episodes=0, settings=settings.replace(refine_generations=50), budget=3_500)
+    assert budgeted.env_steps <= 3_500 and budgeted.stopped == "budget"
+    assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--generations", "1", "--warm-start", "8",
+                 "--refine", "weights", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    assert summary["settings"]["refine"] == "weights"
+    from latent_envs.distributed import GridRun
+
+    run = GridRun("ReacherSpeed-v0", refine="weights")
+    assert run.name == "ReacherSpeed-default-refine-weights-seed0"
+    with pytest.raises(ValueError, match="unknown refinement 'biases'"):
+        GridRun("ReacherSpeed-v0", refine="biases")

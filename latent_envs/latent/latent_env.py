@@ -186,11 +186,15 @@ class _LatentProblem:
         """The one path that scores latent codes: decode ``(n, k)`` codes and run policy ``i``'s
         ``episodes`` (default: the problem's) from ``reset(seed=seeds[i] + j)``, all in one batched
         rollout of :func:`latent_envs.evaluate`."""
+        return self.evaluate_params(self.decoder.decode(codes, device), seeds, episodes, device)
+
+    def evaluate_params(self, params: np.ndarray, seeds: np.ndarray, episodes: int | None = None,
+                        device: Device = "cpu") -> Evaluation:
+        """:meth:`evaluate` of ``(n, P)`` policy weights of the decoder's family, as they are."""
         if self.task_ids is None:
             raise ValueError(f"{self.own_id} is not a catalogue task: only a loop over the env scores codes")
-        return evaluate(self.task_ids, self.decoder.decode(codes, device), policy=self.decoder.family,
-                        episodes=episodes or self.episodes, seed=np.asarray(seeds, dtype=np.int64), progress=False,
-                        device=device)
+        return evaluate(self.task_ids, params, policy=self.decoder.family, episodes=episodes or self.episodes,
+                        seed=np.asarray(seeds, dtype=np.int64), progress=False, device=device)
 
     def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Latent codes ``batch + (k,)`` and whether each was clipped, from actions (of any
@@ -420,6 +424,11 @@ class LatentVectorEnv(VectorEnv):
         episode ``j`` from ``reset(seed=seeds[i] + j)``, ``episodes`` each (default: the env's):
         the rollout a step runs, without the step's seeding."""
         return self._problem.evaluate(codes, seeds, episodes, self.device)
+
+    def evaluate_params(self, params: np.ndarray, seeds: np.ndarray, episodes: int | None = None) -> Evaluation:
+        """:meth:`evaluate_codes` of ``(n, P)`` policy weights of the decoder's family, not decoded:
+        what a search past the decoder scores."""
+        return self._problem.evaluate_params(params, seeds, episodes, self.device)
 
     def reset(
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None

@@ -8,7 +8,8 @@ algorithms and writes, into ``out``:
   and mean return of the generation's evaluations, and the current solution's return on
   ``curve_episodes`` fresh episodes (evaluation steps are not counted as used);
 - ``solution.npz``: the solution's latent code, its action in the env's action space and the
-  decoded policy weights; ``summary.json``: the run and its final ``final_episodes``-episode return;
+  policy weights (decoded, or refined past the decoder with ``refine="weights"``);
+  ``summary.json``: the run and its final ``final_episodes``-episode return;
 - with ``video``, the solution's first final-evaluation episode rendered to a GIF (or MP4).
 
 The folder is validated, created and locked before the search, ``curve.csv`` is rewritten
@@ -22,7 +23,9 @@ start, then CMA-ES), or ``"paper"``, the paper's Latent PGPE of the family; ``al
 (:class:`latent_envs.optim.PGPE`) and ``cma`` (CMA-ES of the ``cma`` package, the settings'
 population and initial spread), both on the vector env, one batched rollout per generation;
 ``ppo`` and ``sac`` (Stable-Baselines3 on :class:`~latent_envs.LatentActionEnv`, one code per
-step, ``generations x popsize`` steps).
+step, ``generations x popsize`` steps). With ``refine="weights"`` the search goes on in the
+decoded policy's weights (Parameter PGPE, see :mod:`latent_envs.optim.settings`): its generations
+continue the curve, and the solution's latent code is then where the refinement started.
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ class OptimizeResult:
     algo: str
     decoder: str
     seed: int
-    latent_code: np.ndarray  #: the solution, in the decoder's latent space
+    latent_code: np.ndarray  #: the latent search's solution, in the decoder's latent space
     action: np.ndarray  #: the same, in the env's action space
     final_returns: np.ndarray  #: ``(final_episodes,)`` returns of the solution
     env_steps: int  #: environment steps used by the search
@@ -80,6 +83,8 @@ class OptimizeResult:
     #: why the search stopped before its settings' end: ``"budget"`` (the next batch might not have
     #: fitted) or ``"solved"`` (``until_solved``); None: it ran to its end
     stopped: str | None = None
+    #: the solution's policy weights: the latent code decoded, or the refinement's (``refine``)
+    params: np.ndarray | None = None
 
     @property
     def final_return(self) -> float:
@@ -113,6 +118,7 @@ def optimize(
     settings: SettingsName | SearchSettings = "default",
     budget: int | None = None,
     until_solved: bool = False,
+    refine: str | None = None,
 ) -> OptimizeResult:
     """Search ``env_id``'s latent codes with ``algo``; see the module docstring for the outputs.
 
@@ -147,6 +153,8 @@ def optimize(
             ``stopped``). Default: none, the settings' generations bound the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
             ``reward_threshold`` (needs one, and ``curve_episodes``).
+        refine: ``"weights"``: once the latent search ends, go on in the decoded policy's weights
+            (see :mod:`latent_envs.optim.settings`); default: the settings' (``"none"``: no refinement).
     """
     if algo is not None and algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
@@ -174,7 +182,8 @@ def optimize(
 
     def make_env() -> gym.Env:
         return spec.make_env(task_id, render_mode="rgb_array")
-    settings = resolve_settings(settings, task, algo, generations, warm_start)
+    settings = resolve_settings(settings, task, algo, generations, warm_start, refine)
+    refiner = {**task.pgpe, "generations": settings.refine_generations}  # Parameter PGPE: the family's paper PGPE
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start
@@ -186,7 +195,7 @@ def optimize(
     envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device, **kwargs).unwrapped
     # the search's and the warm start's episode seeds stay below EVAL_SEED
     seed_limit = (EVAL_SEED - settings.restarts - envs.num_envs * envs.episodes - settings.warm_start_episodes
-                  - settings.selection_episodes)
+                  - settings.selection_episodes - settings.refine_episodes(refiner["popsize"], envs.episodes))
     seed = check_integer("seed", seed, 0, seed_limit)
     dec = envs.decoder
     name = str(decoder) if decoder is not None else gym.spec(latent_id).kwargs["decoder"]
@@ -198,16 +207,20 @@ def optimize(
     curve: list[dict[str, float]] = []
     trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
 
-    def score(action: np.ndarray, episodes: int, seed_: int) -> np.ndarray:
-        return envs.evaluate_codes(envs.latent_code(action)[None], np.array([seed_]), episodes).returns[task_id][0]
+    def score(solution: np.ndarray, episodes: int, seed_: int, weights: bool = False) -> np.ndarray:
+        """The returns of a latent action, or with ``weights`` of policy weights, from ``seed_`` on."""
+        if weights:
+            return envs.evaluate_params(solution[None], np.array([seed_]), episodes).returns[task_id][0]
+        return envs.evaluate_codes(envs.latent_code(solution)[None], np.array([seed_]), episodes).returns[task_id][0]
 
-    def record(rewards: np.ndarray, steps: int, solution: np.ndarray, restart: int | None = None) -> None:
+    def record(rewards: np.ndarray, steps: int, solution: np.ndarray, restart: int | None = None,
+               weights: bool = False) -> None:
         used = ledger.spend(steps)
         if restart is not None:
             trail[restart:] = [(solution, float(np.mean(rewards)))]
         g = len(curve)
         first = EVAL_SEED + final_episodes + g * curve_episodes  # after the final evaluation's seeds
-        current = float(score(solution, curve_episodes, first).mean()) if curve_episodes else float("nan")
+        current = float(score(solution, curve_episodes, first, weights).mean()) if curve_episodes else float("nan")
         curve.append({"generation": g + (0 if warm_start else 1), "env_steps": used, "best": float(np.max(rewards)),
                       "mean": float(np.mean(rewards)), "solution_return": current})
         _write_curve(out / "curve.csv", curve)
@@ -222,42 +235,55 @@ def optimize(
         if video is not None:
             writable_folder(Path(video).parent, "the --video folder")
         start = time.perf_counter()
-        total = generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
+        total = (generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
+                 + (settings.refine_generations + 1 if settings.refine else 0))
         bar = tqdm(total=total, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         starts: list[np.ndarray | None] = [None]
-        stopped = None
+        stopped, params = None, None
         try:
-            starts = _warm_start(envs, settings, seed, record, ledger) if warm_start else starts
-            runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
-            solutions = [runner(algo, envs, settings, seed + r, functools.partial(record, restart=r), start, ledger)
-                         for r, start in enumerate(starts[:1 + settings.restarts])]
-            solution = _select(envs, settings, solutions, seed, record, ledger) if settings.restarts else solutions[0]
-        except _Stopped as stop:
-            stopped, solution = stop.reason, stop.solution
-            if stop.reason == "budget":
-                solution = _held(envs, settings, seed, record, ledger, trail, starts[0])
+            try:
+                starts = _warm_start(envs, settings, seed, record, ledger) if warm_start else starts
+                runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
+                solutions = [runner(algo, envs, settings, seed + r, functools.partial(record, restart=r), start,
+                                    ledger) for r, start in enumerate(starts[:1 + settings.restarts])]
+                solution = (_select(envs, settings, solutions, seed, record, ledger) if settings.restarts
+                            else solutions[0])
+            except _Stopped as stop:
+                stopped, solution = stop.reason, stop.solution
+                if stop.reason == "budget":
+                    solution = _held(envs, settings, seed, record, ledger, trail, starts[0])
+            space = envs.single_action_space
+            action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
+            code = envs.latent_code(action)
+            if settings.refine and stopped is None:
+                first = (seed + envs.num_envs * envs.episodes + settings.warm_start_episodes
+                         + settings.selection_episodes)
+                params, stopped = _refine(envs, settings, refiner, first, functools.partial(record, weights=True),
+                                          dec.decode(code, device), ledger)
+        except _Stopped as stop:  # the refinement reached the threshold
+            stopped, params = stop.reason, stop.solution
         finally:
             bar.close()
-        final = score(solution, final_episodes, EVAL_SEED)
-        space = envs.single_action_space
-        action = np.clip(np.asarray(solution, dtype=np.float32), space.low, space.high)  # what a step applies
-        result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed,
-                                envs.latent_code(action), action, final, ledger.used, curve, out, settings, budget,
-                                stopped)
-        params = dec.decode(result.latent_code, device)
-        _save(result, params, time.perf_counter() - start, task_id, threshold)
+        params = dec.decode(code, device) if params is None else params
+        final = score(params, final_episodes, EVAL_SEED, weights=True)
+        result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed, code, action,
+                                final, ledger.used, curve, out, settings, budget, stopped, params)
+        _save(result, time.perf_counter() - start, task_id, threshold)
         if video is not None:
             write_video(make_env, dec.family, params, Path(video), EVAL_SEED)
     return result
 
 
 def resolve_settings(settings: SettingsName | SearchSettings, task: Any, algo: str | None = None,
-                     generations: int | None = None, warm_start: int | None = None) -> SearchSettings:
+                     generations: int | None = None, warm_start: int | None = None,
+                     refine: str | None = None) -> SearchSettings:
     """The search settings of ``task`` (a ``TaskSpec``, or a Gymnasium env's family): ``settings`` (a name:
-    the task's) with the arguments that change them."""
+    the task's) with the arguments that change them (``refine="none"``: no refinement)."""
     base = settings if isinstance(settings, SearchSettings) else search_settings(task, settings)
     changes: dict[str, Any] = {}
+    if refine is not None:
+        changes["refine"] = None if refine == "none" else refine
     if algo is not None:
         changes["algo"] = algo
     if generations is not None:
@@ -373,6 +399,36 @@ def _select(envs: LatentVectorEnv, settings: SearchSettings, solutions: list[np.
     best = solutions[int(np.argmax(means))]
     record(means, int(result.lengths[task].sum()), best)
     return best
+
+
+def _refine(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any], first: int, record: Record,
+            start: np.ndarray, budget: _Budget) -> tuple[np.ndarray, str | None]:
+    """Parameter PGPE (``pgpe``: its keyword arguments) on the policy weights from ``start``, the
+    decoded latent solution, candidate ``i`` of generation ``g`` scored on the latent env's episodes
+    from seed ``first + (g * popsize + i) * episodes``; then the refined centre against ``start``
+    on ``warm_episodes`` episodes (the same seeds), the better first. Returns it and ``"budget"``
+    if the budget stopped the generations (whose last batch leaves room for the comparison)."""
+    task, k, compare = envs.task_id, envs.episodes, 2 * settings.warm_episodes
+    es = PGPE(start.astype(np.float64), **pgpe, seed=first)
+    stopped = None
+    for g in range(es.generations):
+        if budget.affordable(es.popsize * k + compare) < es.popsize * k + compare:
+            stopped = "budget"
+            break
+        seeds = first + (g * es.popsize + np.arange(es.popsize)) * k
+        result = envs.evaluate_params(es.ask().astype(np.float32), seeds, k)
+        rewards = result.returns[task].mean(axis=1)
+        es.tell(rewards)
+        record(rewards, int(result.lengths[task].sum()), es.center.astype(np.float32))
+    refined = es.center.astype(np.float32)
+    if budget.affordable(compare) < compare:  # only a budget too small for one generation and the comparison
+        return refined, "budget"
+    seed = first + es.generations * es.popsize * k
+    both = envs.evaluate_params(np.stack([refined, start]), np.array([seed, seed]), settings.warm_episodes)
+    means = both.returns[task].mean(axis=1)
+    best = refined if means[0] >= means[1] else start
+    record(means, int(both.lengths[task].sum()), best)
+    return best, stopped
 
 
 def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
@@ -546,7 +602,7 @@ def _write_curve(path: Path, curve: list[dict[str, float]]) -> None:
     atomic_write(path, write)
 
 
-def _save(result: OptimizeResult, params: np.ndarray, seconds: float, task_id: str, threshold: float | None) -> None:
+def _save(result: OptimizeResult, seconds: float, task_id: str, threshold: float | None) -> None:
     out = result.out
     _write_curve(out / "curve.csv", result.curve)
 
@@ -556,13 +612,14 @@ def _save(result: OptimizeResult, params: np.ndarray, seconds: float, task_id: s
                 f,
                 latent_code=result.latent_code,
                 action=result.action,
-                params=params,
+                params=result.params,
                 env_id=result.env_id,
                 decoder=result.decoder,
             )
 
     atomic_write(out / "solution.npz", write_npz)
-    summary = {k: v for k, v in asdict(result).items() if k not in ("curve", "out", "final_returns", "settings")}
+    summary = {k: v for k, v in asdict(result).items()
+               if k not in ("curve", "out", "final_returns", "settings", "params")}
     summary.update(
         latent_code=float32_values(result.latent_code),
         action=float32_values(result.action),

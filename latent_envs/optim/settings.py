@@ -16,6 +16,13 @@ scored on one episode each, in one batched rollout; the ``warm_top`` best are sc
 the search runs ``1 + restarts`` times, each from the next of those codes (best first, seeds
 ``seed + r``), and the solution of each is scored on ``warm_episodes`` episodes: the best is the
 result. Every one of those episodes counts in the env steps used.
+
+Past the decoder: with ``refine="weights"`` the search continues from the latent solution in the
+decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
+family's paper settings (its ``pgpe`` entry: population, spread, learning rates), each candidate
+scored on the latent env's episodes per code. The refined weights are then scored against the
+decoded ones on ``warm_episodes`` episodes (the same seeds for both), and the better is the
+solution, so the refinement never returns a policy that scored below its start.
 """
 
 from __future__ import annotations
@@ -30,11 +37,14 @@ from .._checks import check_integer, check_number
 ALGOS = ("pgpe", "cma", "ppo", "sac")
 #: algorithms that start from a point, and so can be warm-started
 STARTED = ("pgpe", "cma")
+#: what a search may continue in once the latent search ends (None: nothing)
+REFINE = ("weights",)
 SETTINGS = ("default", "paper")
 SettingsName = Literal["default", "paper"]
 #: the bounds of each integer setting, ``[low, high]``: what a command line or a file may ask for
 BOUNDS = {"popsize": (2, 10_000), "generations": (1, 1_000_000), "warm_start": (0, 1_000_000),
-          "warm_top": (0, 1_000_000), "warm_episodes": (1, 10_000), "restarts": (0, 1_000)}
+          "warm_top": (0, 1_000_000), "warm_episodes": (1, 10_000), "restarts": (0, 1_000),
+          "refine_generations": (1, 1_000_000)}
 #: the largest step size or learning rate a setting may hold
 MAX_RATE = 1e3
 
@@ -59,6 +69,8 @@ class SearchSettings:
     warm_top: int = 0
     warm_episodes: int = 1
     restarts: int = 0
+    refine: str | None = None
+    refine_generations: int = 100
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -67,6 +79,8 @@ class SearchSettings:
             object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
         for name in ("std_init", "center_lr", "std_lr", "center_lr_final"):
             check_number(name, getattr(self, name), high=MAX_RATE)
+        if self.refine is not None and self.refine not in REFINE:
+            raise ValueError(f"unknown refinement {self.refine!r}; known: {', '.join(REFINE)} (or None)")
         if self.warm_top > self.warm_start:
             raise ValueError(f"warm_top ({self.warm_top}) cannot exceed warm_start ({self.warm_start})")
         if self.restarts and self.warm_top < self.restarts + 1:
@@ -110,6 +124,19 @@ class SearchSettings:
     def selection_episodes(self) -> int:
         """Episodes that choose among the restarts' solutions (none without restarts)."""
         return (self.restarts + 1) * self.warm_episodes if self.restarts else 0
+
+    def refine_episodes(self, popsize: int, episodes: int) -> int:
+        """Episodes the refinement runs at ``popsize`` (the family's PGPE population) and ``episodes``
+        per candidate, its final comparison included (none without a refinement)."""
+        return self.refine_generations * popsize * episodes + 2 * self.warm_episodes if self.refine else 0
+
+
+def changed_settings(ran: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
+    """``"name old -> new"`` for each setting that differs between the recorded ``ran`` and ``now``
+    (both as :func:`dataclasses.asdict` gives them); a setting ``ran`` lacks, recorded before the
+    setting existed, counts as its default."""
+    defaults = {f.name: f.default for f in dataclasses.fields(SearchSettings)}
+    return [f"{k} {ran.get(k, defaults.get(k))!r} -> {v!r}" for k, v in now.items() if ran.get(k, defaults.get(k)) != v]
 
 
 class SearchSource(Protocol):
