@@ -42,10 +42,11 @@ def short_latent(latent_id: str, steps: int = 25, render_mode: str | None = None
 @pytest.fixture
 def no_warnings():
     """The checkers' warnings fail the test, but for the unbounded observations of the MuJoCo
-    families (Gymnasium's MuJoCo envs declare them so)."""
+    families and Pusher's [-2, 2] action box (Gymnasium's MuJoCo envs declare them so)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         warnings.filterwarnings("ignore", r".*A Box observation space (minimum|maximum) value is -?infinity")
+        warnings.filterwarnings("ignore", r".*For Box action spaces, we recommend using a symmetric and normalized")
         yield
 
 
@@ -78,8 +79,8 @@ def test_checkers_pass_on_every_latent_id(latent_id, no_warnings):
     sb3_check_env(env.unwrapped)
 
 
-@pytest.mark.parametrize("env_id", FIRST_OF_FAMILY + [latent_envs.find_task(t).latent_env_id
-                                                      for t in FIRST_OF_FAMILY[:3]])  # HalfCheetah's: 1000 steps
+@pytest.mark.parametrize("env_id", FIRST_OF_FAMILY + [latent_envs.list_tasks(f, latent=True)[0]
+                                                      for f in ("halfcheetah", "hopper", "mountaincar")])
 def test_render_checks_pass_with_rgb_array(env_id, request, no_warnings):
     request.getfixturevalue("pygame_renders" if "MountainCar" in env_id else "mujoco_renders")
     env = gym.make(env_id, render_mode="rgb_array")
