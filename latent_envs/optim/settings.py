@@ -19,10 +19,12 @@ result. Every one of those episodes counts in the env steps used.
 
 Past the decoder: with ``refine="weights"`` the search continues from the latent solution in the
 decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
-family's paper settings (its ``pgpe`` entry: population, spread, learning rates), each candidate
-scored on the latent env's episodes per code. The refined weights are then scored against the
-decoded ones on ``warm_episodes`` episodes (the same seeds for both), and the better is the
-solution, so the refinement never returns a policy that scored below its start.
+family's paper settings (its ``pgpe`` entry: population, learning rates) but the initial spread
+``refine_std`` (0.05: the paper's 0.3-0.6 is made for a random start, and around a decoded policy
+its samples lose the behaviour), each candidate scored on the latent env's episodes per code. The
+refined weights are then scored against the decoded ones on ``warm_episodes`` episodes (the same
+seeds for both), and the better is the solution, so the refinement never returns a policy that
+scored below its start.
 """
 
 from __future__ import annotations
@@ -71,13 +73,14 @@ class SearchSettings:
     restarts: int = 0
     refine: str | None = None
     refine_generations: int = 100
+    refine_std: float = 0.05
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, (low, high) in BOUNDS.items():
             object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
-        for name in ("std_init", "center_lr", "std_lr", "center_lr_final"):
+        for name in ("std_init", "center_lr", "std_lr", "center_lr_final", "refine_std"):
             check_number(name, getattr(self, name), high=MAX_RATE)
         if self.refine is not None and self.refine not in REFINE:
             raise ValueError(f"unknown refinement {self.refine!r}; known: {', '.join(REFINE)} (or None)")
