@@ -30,7 +30,7 @@ ZOO = ("swimmer", "walker2d", "ant", "inverteddoublependulum", "pusher")
 RECORDS = ROOT / "benchmarks" / "results" / "zoo"
 #: the searched behaviour each robot's GIF shows
 GIFS = {"swimmer": "SwimmerForward-v0", "walker2d": "Walker2dForward-v0", "ant": "AntTurnLeft-v0",
-        "inverteddoublependulum": "InvertedDoublePendulumLeft-v0", "pusher": "PusherReachLeft-v0"}
+        "inverteddoublependulum": "InvertedDoublePendulumStandard-v0", "pusher": "PusherReachLeft-v0"}
 
 
 def _runs(task: str, method: str) -> list[dict]:
