@@ -42,7 +42,8 @@ def _result(runs: list[dict]) -> tuple[str, str]:
         return "not run", "-"
     finals = [float(np.mean(r["final_returns"])) for r in runs]
     steps = np.mean([r["env_steps"] for r in runs])
-    return f"{np.mean(finals):.1f} ± {np.std(finals):.1f} ({len(runs)} seeds)", f"{steps:,.0f}"
+    seeds = f"{len(runs)} seed{'s' * (len(runs) > 1)}"
+    return f"{np.mean(finals):.1f} ± {np.std(finals):.1f} ({seeds})", f"{steps:,.0f}"
 
 
 def table(sac: bool = False) -> str:
