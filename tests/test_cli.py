@@ -45,7 +45,7 @@ def test_tasks_lists_every_task_and_its_latent_twin(capsys):
     assert main(["tasks"]) == 0
     rows = capsys.readouterr().out.splitlines()[1:]
     plain, latent = latent_envs.list_tasks(), latent_envs.list_tasks(latent=True)
-    assert len(plain) == len(latent) == len(rows) == 21
+    assert len(plain) == len(latent) == len(rows) == 45
     assert [row.split()[:2] for row in rows] == [list(pair) for pair in zip(plain, latent, strict=True)]
 
 

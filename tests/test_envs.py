@@ -16,7 +16,7 @@ FAMILIES = latent_envs.FAMILY_NAMES
 
 
 def test_every_catalogue_task_is_registered_and_listed():
-    assert len(ALL_TASKS) == 21
+    assert len(ALL_TASKS) == 45
     assert all(t.startswith("latent_envs/") and t in gym.registry for t in ALL_TASKS)
     assert latent_envs.list_tasks("reacher") == [
         "latent_envs/ReacherSpeed-v0", "latent_envs/ReacherClockwise-v0",

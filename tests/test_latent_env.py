@@ -9,7 +9,7 @@ from latent_envs import LatentActionEnv, LatentVectorEnv, load_decoder
 
 def test_every_task_has_a_latent_twin_with_its_familys_bundled_decoder():
     ids = latent_envs.list_tasks(latent=True)
-    assert len(ids) == 21 and "latent_envs/LatentHopperJump-v0" in ids
+    assert len(ids) == 45 and "latent_envs/LatentHopperJump-v0" in ids
     for latent_id, task_id in zip(ids, latent_envs.list_tasks(), strict=False):
         spec = gym.spec(latent_id)
         assert spec.kwargs["env"] == task_id

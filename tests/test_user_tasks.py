@@ -136,7 +136,7 @@ def test_a_pickled_task_registers_itself_in_a_fresh_process(tasks):
     ("latent_envs/HopperX-v0", {}, "a namespace of your own"),
     ("test/LatentHopperX-v0", {}, "not starting with 'Latent'"),
     ("test/HopperX", {}, "a namespace of your own"),
-    ("test/HopperX-v0", {"family": "swimmer"}, "unknown environment family 'swimmer'"),
+    ("test/HopperX-v0", {"family": "humanoid"}, "unknown environment family 'humanoid'"),
     ("test/HopperX-v0", {"reward": {"kind": "cubic", "feature": "x_velocity"}}, "unknown reward kind 'cubic'"),
     ("test/HopperBackUpright-v0", {"reward": {"kind": "feature", "feature": "x_velocity"}},
      "already registered with another definition"),
