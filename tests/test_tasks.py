@@ -7,12 +7,16 @@ it should not, and asserts the reward, the termination and the underlying ``info
 
 from __future__ import annotations
 
+import importlib
+import re
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
 
 import latent_envs  # noqa: F401  (registers the tasks)
+from latent_envs.envs.catalogue import FAMILY_NAMES, load_family
 
 TURN = 2 * np.pi
 
@@ -615,3 +619,28 @@ def test_pusher_touch_reads_the_tip_to_object_distance():
         _, r, *_, info = env.step(rng.uniform(-1, 1, 7).astype(np.float32))
         distance = np.linalg.norm(u.get_body_com("object") - u.get_body_com("tips_arm"))
         assert info["tip_object_distance"] == distance and r == float(distance < 0.1)
+
+
+def _condition(reward: dict) -> str:
+    """The code span an env's docstring writes for an indicator reward, e.g. ``x_velocity > 1``."""
+    feature = reward["feature"]
+    if "above" in reward:
+        return f"{feature} > {reward['above']:g}"
+    if "below" in reward:
+        return f"{feature} < {reward['below']:g}"
+    lo, hi = reward["between"]
+    return f"{lo:g} <= {feature} <= {hi:g}"
+
+
+@pytest.mark.parametrize("family", FAMILY_NAMES)
+def test_env_docstring_states_the_catalogues_thresholds(family):
+    """Each env's ``## Rewards`` names every indicator task with the condition its catalogue entry sets."""
+    spec = load_family(family)
+    doc = " ".join(importlib.import_module(spec.module).ENV.__doc__.split())
+    for task_id, task in spec.tasks.items():
+        if task.reward["kind"] != "indicator":
+            continue
+        after = doc.partition(f"``{task_id}``")[2]
+        assert after, f"{family}'s docstring does not name {task_id}"
+        stated = re.search(r"``([^`]+)``", after).group(1)
+        assert stated == _condition(dict(task.reward)), f"{task_id}: docstring says {stated!r}"

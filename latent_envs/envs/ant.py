@@ -38,9 +38,9 @@ class AntTaskEnv(MujocoTaskEnv, AntEnv):
     ``AntStandard-v0`` is Ant-v5's reward without the contact cost, ``x_velocity + healthy - 0.5 *
     sum(action**2)``: that of ``gym.make("Ant-v5", include_cfrc_ext_in_observation=False,
     contact_cost_weight=0)`` and of Ant-v4's default. The others give 1 per step while the
-    condition holds: ``AntForward-v0`` ``x_velocity > 0.5``; ``AntBackward-v0``
-    ``x_velocity < -0.5``; ``AntTurnLeft-v0`` ``yaw_velocity > 0.5``; ``AntTurnRight-v0``
-    ``yaw_velocity < -0.5``.
+    condition holds: ``AntForward-v0`` ``x_velocity > 1``; ``AntBackward-v0``
+    ``x_velocity < -1``; ``AntTurnLeft-v0`` ``yaw_velocity > 1``; ``AntTurnRight-v0``
+    ``yaw_velocity < -1``.
 
     ## Starting State
     Ant-v5's: ``init_qpos`` plus U(-0.1, 0.1), ``init_qvel`` plus 0.1 N(0, 1).

@@ -26,8 +26,9 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
     ``Box(-inf, inf, (17,), float64)``: HalfCheetah-v5's ``qpos[1:]`` and ``qvel``.
 
     ## Rewards
-    ``HalfCheetahForward-v0`` / ``HalfCheetahBackward-v0``: 1 per step while
-    ``x_velocity > 2`` / ``< -2``. ``HalfCheetahFrontflip-v0`` / ``HalfCheetahBackflip-v0``:
+    ``HalfCheetahForward-v0`` ``x_velocity > 2`` and ``HalfCheetahBackward-v0``
+    ``x_velocity < -2``: 1 per step while the condition holds. ``HalfCheetahFrontflip-v0`` /
+    ``HalfCheetahBackflip-v0``:
     1 on each step at which the pitch ``rooty`` (``qpos[2]``, a hinge that keeps counting past
     one turn), measured from its value at reset, completes one more full turn than ever before
     in the episode, forward (positive, nose down) or backward (negative).

@@ -51,11 +51,11 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
     goal entries are dropped: the tasks are goal-free).
 
     ## Rewards
-    ``PointMazeBottomRight-v0``, ``PointMazeTopRight-v0``, ``PointMazeTopLeft-v0``: 1 per step
-    while the ball lies within 0.5 of that cell's centre; ``PointMazeFar-v0``: the ball's
-    distance from the start cell's centre, per step; ``PointMazeStill-v0``: 1 per step while its
-    speed is below 0.1. Each step's features (the three distances, ``distance_from_start``,
-    ``speed``) are in ``info``.
+    1 per step while the ball lies within 0.5 of a cell's centre, or is still:
+    ``PointMazeBottomRight-v0`` ``distance_bottom_right < 0.5``; ``PointMazeTopRight-v0``
+    ``distance_top_right < 0.5``; ``PointMazeTopLeft-v0`` ``distance_top_left < 0.5``;
+    ``PointMazeStill-v0`` ``speed < 0.1``. ``PointMazeFar-v0``: the ball's distance from the
+    start cell's centre (``distance_from_start``), per step. Each step's features are in ``info``.
 
     ## Starting State
     At rest in the start cell, at PointMaze's uniform noise of +-0.25 around its centre

@@ -32,8 +32,8 @@ class PusherTaskEnv(MujocoTaskEnv, PusherEnv):
     the cylinder; ``tip_object_distance``, ``object_goal_distance``: as Pusher-v5 measures them.
     ``PusherStandard-v0`` is Pusher-v5's reward, ``-object_goal_distance - 0.1 * sum(action**2) -
     0.5 * tip_object_distance``. The others give 1 per step while the condition holds:
-    ``PusherReachLeft-v0`` ``tip_y > 0.3``; ``PusherReachRight-v0`` ``tip_y < -0.6``;
-    ``PusherReachHigh-v0`` ``tip_z > 0.1``; ``PusherTouch-v0`` ``tip_object_distance < 0.1``.
+    ``PusherReachLeft-v0`` ``tip_y > 0``; ``PusherReachRight-v0`` ``tip_y < -1.1``;
+    ``PusherReachHigh-v0`` ``tip_z > 0.25``; ``PusherTouch-v0`` ``tip_object_distance < 0.1``.
 
     ## Starting State
     Pusher-v5's: the arm at rest (velocities plus U(-0.005, 0.005)), the object at a random spot

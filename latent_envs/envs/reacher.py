@@ -34,11 +34,11 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
     1 per step while the condition holds, else 0. The fingertip's linear velocity ``v`` is
     the world-frame velocity of the ``fingertip`` body (as ``mj_objectVelocity`` gives it,
     from MuJoCo's last substep, when Gymnasium's Reacher reads its fingertip position too);
-    with ``r`` the fingertip's planar offset from the arm's base, the radial velocity is
-    ``v . r / |r|`` and the tangential velocity ``(r x v)_z / |r|`` (positive is
-    counter-clockwise seen from above). ``ReacherSpeed-v0`` ``|v| > 6``;
-    ``ReacherClockwise-v0`` tangential ``< -1``; ``ReacherCounterClockwise-v0`` tangential
-    ``> 1``; ``ReacherRadial-v0`` radial ``> 3``.
+    with ``r`` the fingertip's planar offset from the arm's base, ``fingertip_speed = |v|``,
+    ``radial_velocity = v . r / |r|`` and ``tangential_velocity = (r x v)_z / |r|`` (positive
+    is counter-clockwise seen from above). ``ReacherSpeed-v0`` ``fingertip_speed > 6``;
+    ``ReacherClockwise-v0`` ``tangential_velocity < -1``; ``ReacherCounterClockwise-v0``
+    ``tangential_velocity > 1``; ``ReacherRadial-v0`` ``radial_velocity > 3``.
 
     ## Starting State
     Reacher-v5's (the target is still placed, with its random draws, but is never observed).

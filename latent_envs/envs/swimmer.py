@@ -27,9 +27,9 @@ class SwimmerTaskEnv(MujocoTaskEnv, SwimmerEnv):
     ``x_velocity``, ``y_velocity``: the front tip's displacement over the step / dt (as Swimmer-v5);
     ``yaw_velocity``: the heading's (``free_body_rot``, positive counter-clockwise) change / dt.
     ``SwimmerStandard-v0`` is Swimmer-v5's reward, ``x_velocity - 1e-4 * sum(action**2)``; the
-    others give 1 per step while the condition holds: ``SwimmerForward-v0`` ``x_velocity > 0.1``,
-    ``SwimmerBackward-v0`` ``x_velocity < -0.1``, ``SwimmerTurnLeft-v0`` ``yaw_velocity > 0.3``,
-    ``SwimmerTurnRight-v0`` ``yaw_velocity < -0.3``.
+    others give 1 per step while the condition holds: ``SwimmerForward-v0`` ``x_velocity > 0.2``,
+    ``SwimmerBackward-v0`` ``x_velocity < -0.2``, ``SwimmerTurnLeft-v0`` ``yaw_velocity > 0.6``,
+    ``SwimmerTurnRight-v0`` ``yaw_velocity < -0.6``.
 
     ## Starting State
     Swimmer-v5's: ``init_qpos``/``init_qvel`` plus U(-0.1, 0.1) noise.
