@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 
+from .features import squared_action
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -67,6 +68,7 @@ class AntTaskEnv(MujocoTaskEnv, AntEnv):
 
     family = "ant"
     derived_fields = ("xpos",)
+    before_fields = ("qpos", "xpos")
     env_kwargs = {"include_cfrc_ext_in_observation": False, "contact_cost_weight": 0.0}
 
     def __init__(self, task: str = "AntForward-v0", **kwargs: Any):
@@ -97,7 +99,7 @@ class AntTaskEnv(MujocoTaskEnv, AntEnv):
             "yaw_velocity": turn / dt,
             "unhealthy": ~healthy,
             "reward": params["forward_reward_weight"] * x_velocity + healthy * params["healthy_reward"]
-            - params["ctrl_cost_weight"] * np.sum(np.square(after["action"]), axis=-1),
+            - params["ctrl_cost_weight"] * squared_action(after),
         }
         return features, memory
 

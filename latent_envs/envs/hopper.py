@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 
+from .features import planar_walker
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -64,24 +65,7 @@ class HopperTaskEnv(MujocoTaskEnv, HopperEnv):
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
-        qpos, qvel = after["qpos"], after["qvel"]
-        z, angle = qpos[..., 1], qpos[..., 2]
-        state = np.concatenate([qpos[..., 2:], qvel], axis=-1)
-        (s_lo, s_hi), (z_lo, z_hi), (a_lo, a_hi) = (
-            params["healthy_state_range"], params["healthy_z_range"], params["healthy_angle_range"])
-        healthy = (
-            np.all((s_lo < state) & (state < s_hi), axis=-1)
-            & (z_lo < z) & (z < (np.inf if z_hi is None else z_hi))
-            & (a_lo < angle) & (angle < a_hi)
-        )
-        features = {
-            "x_velocity": (qpos[..., 0] - before["qpos"][..., 0]) / params["dt"],
-            "z_velocity": (z - before["qpos"][..., 1]) / params["dt"],
-            "z": z * 1.0,  # copies (numpy scalars for one state)
-            "pitch": angle * 1.0,
-            "unhealthy": ~healthy,
-        }
-        return features, memory
+        return planar_walker(before, after, params), memory
 
 
 ENV = HopperTaskEnv

@@ -59,6 +59,7 @@ class InvertedDoublePendulumTaskEnv(MujocoTaskEnv, InvertedDoublePendulumEnv):
 
     family = "inverteddoublependulum"
     derived_fields = ("site_xpos", "qfrc_constraint")
+    before_fields = ()
 
     def __init__(self, task: str = "InvertedDoublePendulumStandard-v0", **kwargs: Any):
         super().__init__(task, **kwargs)

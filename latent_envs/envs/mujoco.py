@@ -9,8 +9,9 @@ axes (``qpos[..., 0]``) and reduce over ``axis=-1``. :class:`MujocoSimulator` ca
 fields, unbatched, so that its features are numpy scalars and a step pays scalar operations, not
 array calls. ``Batch`` steps are bit-identical to ``mj_step`` on one ``MjData``, and its derived
 fields lag one substep behind the state as ``MjData``'s do after ``mj_step``, so the two paths
-agree exactly. A step's ``before`` state is the ``after`` state of the step before it (at reset:
-the state ``mj_forward`` computes there), and ``after`` also holds the step's ``action``.
+agree exactly. A step's ``before`` holds the ``before_fields`` of the ``after`` state of the step
+before it (at reset: the state ``mj_forward`` computes there), and ``after`` also holds the step's
+``action``.
 
 Besides a family's own features, every step measures the ``action`` and each hinge and slide
 joint of the model by its name: ``<joint>_pos`` and ``<joint>_vel`` (:func:`joint_features`), so
@@ -100,13 +101,15 @@ def joint_features(qpos: np.ndarray, qvel: np.ndarray, joints: Joints) -> Featur
 class MujocoDefinition:
     """A MuJoCo family's batched definition, what :class:`MujocoSimulator` calls: ``family``,
     :meth:`observe`, :meth:`measure`, and optionally :meth:`start_memory`, :meth:`feature_params`,
-    ``derived_fields`` and :meth:`control`; both paths read a step's features from
+    ``derived_fields``, ``before_fields`` and :meth:`control`; both paths read a step's features from
     :meth:`features`. Its env class (``ENV``) also gives the simulator its
     ``model``, ``data``, ``dt``, ``frame_skip`` and ``reset(seed=...)``: :class:`MujocoTaskEnv`
     through a Gymnasium ``MujocoEnv``, or the family's own properties."""
 
     family: ClassVar[str]
     derived_fields: ClassVar[tuple[str, ...]] = ()
+    #: the state fields :meth:`measure` reads of ``before``: only those are kept across a step
+    before_fields: ClassVar[tuple[str, ...]] = ("qpos",)
 
     @staticmethod
     def observe(state: State) -> np.ndarray:
@@ -142,7 +145,8 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
     """Mixin that turns a Gymnasium MuJoCo env into a behavioural task env.
 
     Subclasses set ``family`` and implement :meth:`observe`, :meth:`measure`, and optionally
-    :meth:`start_memory`, :meth:`feature_params`, ``derived_fields`` and ``env_kwargs``.
+    :meth:`start_memory`, :meth:`feature_params`, ``derived_fields``, ``before_fields`` and
+    ``env_kwargs``.
     """
 
     #: keywords of the Gymnasium env's constructor that the family fixes (Ant: no contact forces)
@@ -184,7 +188,7 @@ class MujocoTaskEnv(TaskEnv, MujocoDefinition):
         return self._memory is not None
 
     def advance(self, action: np.ndarray) -> tuple[np.ndarray, Features]:
-        before = {name: value.copy() for name, value in self._state().items()}
+        before = {name: getattr(self.data, name).copy() for name in self.before_fields}
         self.do_simulation(action, self.frame_skip)
         after = {**self._state(), "action": np.array(action)}  # a copy: the caller may reuse its array
         features, self._memory = self.features(before, after, self._memory, self._params)
@@ -231,15 +235,17 @@ class MujocoSimulator(Simulator):
                 self._memory[name] = np.zeros((self.capacity, *value.shape[1:]), dtype=value.dtype)
             self._memory[name][slots] = value
 
-    def _state(self, slots: Slots) -> dict[str, np.ndarray]:
-        return {name: self._fields[name][slots] for name in self._names}  # copies, but for a slice
+    def _state(self, slots: Slots, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """The fields ``names`` (default: the whole state) of ``slots``: copies, but for a slice."""
+        return {name: self._fields[name][slots] for name in (self._names if names is None else names)}
 
     def observe(self, slots: Slots) -> np.ndarray:
         return self.env_cls.observe(self._state(slots))
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
-        state = self._state(slots)
-        before = {name: value.copy() for name, value in state.items()} if isinstance(slots, slice) else state
+        before = self._state(slots, self.env_cls.before_fields)
+        if isinstance(slots, slice):
+            before = {name: value.copy() for name, value in before.items()}
         ctrl = actions
         if self.env_cls.control is not None:
             qvel, ctrl = self.env_cls.control(self._fields["qvel"][slots], actions)

@@ -81,6 +81,7 @@ class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
     family = FAMILY
+    before_fields = ()  # its features read the state after the step only
 
     def __init__(self, task: str = "PointMazeBottomRight-v0", **kwargs: Any):
         self.task = Task.from_id(task, FAMILY)

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.pusher_v5 import PusherEnv
 
+from .features import squared_action
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -60,6 +61,7 @@ class PusherTaskEnv(MujocoTaskEnv, PusherEnv):
 
     family = "pusher"
     derived_fields = ("xpos",)
+    before_fields = ()
 
     def __init__(self, task: str = "PusherStandard-v0", **kwargs: Any):
         super().__init__(task, **kwargs)
@@ -83,7 +85,6 @@ class PusherTaskEnv(MujocoTaskEnv, PusherEnv):
         tip, target = xpos[..., BODIES["tips_arm"], :], xpos[..., BODIES["object"], :]
         near = np.linalg.norm(target - tip, axis=-1)
         dist = np.linalg.norm(target - xpos[..., BODIES["goal"], :], axis=-1)
-        ctrl = np.sum(np.square(after["action"]), axis=-1)
         features = {
             "tip_x": tip[..., 0] * 1.0,  # copies (numpy scalars for one state)
             "tip_y": tip[..., 1] * 1.0,
@@ -92,7 +93,7 @@ class PusherTaskEnv(MujocoTaskEnv, PusherEnv):
             "object_y": target[..., 1] * 1.0,
             "tip_object_distance": near,
             "object_goal_distance": dist,
-            "reward": -dist * params["reward_dist_weight"] - ctrl * params["reward_control_weight"]
+            "reward": -dist * params["reward_dist_weight"] - squared_action(after) * params["reward_control_weight"]
             - near * params["reward_near_weight"],
         }
         return features, memory

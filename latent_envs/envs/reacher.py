@@ -64,6 +64,7 @@ class ReacherTaskEnv(MujocoTaskEnv, ReacherEnv):
 
     family = "reacher"
     derived_fields = ("cvel", "xpos", "subtree_com")
+    before_fields = ()
 
     def __init__(self, task: str = "ReacherSpeed-v0", **kwargs: Any):
         super().__init__(task, **kwargs)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.swimmer_v5 import SwimmerEnv
 
+from .features import squared_action
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -64,14 +65,14 @@ class SwimmerTaskEnv(MujocoTaskEnv, SwimmerEnv):
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
-        qpos, old, dt, action = after["qpos"], before["qpos"], params["dt"], after["action"]
+        qpos, old, dt = after["qpos"], before["qpos"], params["dt"]
         x_velocity = (qpos[..., 0] - old[..., 0]) / dt
         features = {
             "x_velocity": x_velocity,
             "y_velocity": (qpos[..., 1] - old[..., 1]) / dt,
             "yaw_velocity": (qpos[..., 2] - old[..., 2]) / dt,
             "reward": params["forward_reward_weight"] * x_velocity
-            - params["ctrl_cost_weight"] * np.sum(np.square(action), axis=-1),
+            - params["ctrl_cost_weight"] * squared_action(after),
         }
         return features, memory
 

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 
+from .features import planar_walker, squared_action
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -64,21 +65,11 @@ class Walker2dTaskEnv(MujocoTaskEnv, Walker2dEnv):
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
-        qpos, dt = after["qpos"], params["dt"]
-        z, angle = qpos[..., 1], qpos[..., 2]
-        (z_lo, z_hi), (a_lo, a_hi) = params["healthy_z_range"], params["healthy_angle_range"]
-        healthy = (z_lo < z) & (z < z_hi) & (a_lo < angle) & (angle < a_hi)
-        x_velocity = (qpos[..., 0] - before["qpos"][..., 0]) / dt
-        features = {
-            "x_velocity": x_velocity,
-            "z_velocity": (z - before["qpos"][..., 1]) / dt,
-            "z": z * 1.0,  # copies (numpy scalars for one state)
-            "pitch": angle * 1.0,
-            "unhealthy": ~healthy,
-            "reward": params["forward_reward_weight"] * x_velocity + healthy * params["healthy_reward"]
-            - params["ctrl_cost_weight"] * np.sum(np.square(after["action"]), axis=-1),
-        }
-        return features, memory
+        features = planar_walker(before, after, params)
+        healthy = ~features["unhealthy"]
+        reward = (params["forward_reward_weight"] * features["x_velocity"] + healthy * params["healthy_reward"]
+                  - params["ctrl_cost_weight"] * squared_action(after))
+        return {**features, "reward": reward}, memory
 
 
 ENV = Walker2dTaskEnv
