@@ -379,8 +379,9 @@ def main() -> None:
                         f"{', '.join(ZOO_FAMILIES)})")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), help="methods (see the docstring)")
     parser.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds and ranges (default 0-9)")
-    parser.add_argument("--out", default=KEPT, help="one JSON per run (the report's records are kept "
-                        "in the repository, the latent searches' output folders beside them are not)")
+    parser.add_argument("--out", default=KEPT, help="one JSON per run, and a latent search's output folder "
+                        "beside it (both kept in the repository: the report reads the records, the zoo's GIFs "
+                        "replay the folders' solutions)")
     parser.add_argument("--scale", type=float, default=1.0, help="budget factor (1: the paper's; small for a check)")
     parser.add_argument("--address", help="an existing Ray cluster (default: a local Ray)")
     parser.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default all)")
