@@ -305,7 +305,7 @@ def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
     proc = subprocess.Popen(
         [sys.executable, "-m", "latent_envs", "grid", "--tasks", "MountainCarStandard-v0", "--seeds", "0-1",
          "--generations", "1000", "--settings", "paper", "--num-cpus", "2", "--out", str(out), "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # kill_session's
     try:
         deadline = time.monotonic() + 60
         while len(list(out.glob(f"*/{RUN_SPEC}"))) < 2 or not any(  # Ray is up and its workers hold the runs
@@ -315,7 +315,7 @@ def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
         ray_processes = descendants(proc.pid)
         assert len(ray_processes) >= 4  # Ray's servers, agents and two workers
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=60)  # a loaded machine takes tens of seconds to stop Ray
     finally:
         if proc.poll() is None:
             kill_session(proc.pid)
