@@ -299,13 +299,20 @@ def descendants(pid: int) -> set[int]:
     return found
 
 
+def _default_sigint() -> None:
+    """In a child, before it runs: SIGINT's default action, so that Python raises KeyboardInterrupt
+    there even when the tests run as a background job (whose shell ignores SIGINT)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
     out = tmp_path / "grid"
     proc = subprocess.Popen(
         [sys.executable, "-m", "latent_envs", "grid", "--tasks", "MountainCarStandard-v0", "--seeds", "0-1",
          "--generations", "1000", "--settings", "paper", "--num-cpus", "2", "--out", str(out), "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # kill_session's
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,  # kill_session's
+        preexec_fn=_default_sigint)
     try:
         deadline = time.monotonic() + 60
         while len(list(out.glob(f"*/{RUN_SPEC}"))) < 2 or not any(  # Ray is up and its workers hold the runs
