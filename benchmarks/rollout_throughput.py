@@ -50,6 +50,8 @@ def gym_loop_rate(task: str, policies: np.ndarray, family: latent_envs.MLPPolicy
                   **kwargs) -> float:
     """Env-steps/s of one env, calling the policy every step (or, with no family, random actions)."""
     env = gym.make(task, **kwargs)
+    if family is not None:
+        env = family.spec.wrap_env(env)  # as the policies see it
     actions = np.random.default_rng(0).uniform(-1, 1, (1000, *env.action_space.shape)).astype(np.float32)
     steps, start = 0, time.perf_counter()
     with torch.no_grad():

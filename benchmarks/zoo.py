@@ -19,7 +19,6 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -73,7 +72,7 @@ def gif(task: str, path: Path, steps: int = 300, every: int = 2) -> None:
         params = f["params"]
     spec = latent_envs.find_task(task)
     policy = latent_envs.policy_family(spec.family, "medium").to_module(params)
-    env = gym.make(spec.env_id, render_mode="rgb_array", width=240, height=180)
+    env = latent_envs.load_family(spec.family).make_env(spec.env_id, render_mode="rgb_array", width=240, height=180)
     obs, _ = env.reset(seed=0)
     frames = [env.render()]
     with torch.no_grad():

@@ -112,7 +112,8 @@ def test_simulator_equals_gymnasium_env_step_for_step(family):
     sim = make_simulator(family, capacity=8, threads=2)
     slots = np.array([0, 2, 3, 6, 7])  # not all slots: exercises the indexed path
     sim.start(slots, seeds)
-    envs = [[gym.make(t.spec.env_id).unwrapped for t in tasks] for _ in range(n)]
+    spec = latent_envs.load_family(family)  # its envs as the policies see them: actions in [-1, 1]
+    envs = [[spec.wrap_env(gym.make(t.spec.env_id).unwrapped) for t in tasks] for _ in range(n)]
     for row, seed in zip(envs, seeds, strict=False):
         for env in row:
             env.reset(seed=int(seed))
@@ -125,18 +126,35 @@ def test_simulator_equals_gymnasium_env_step_for_step(family):
         features = sim.step(slots[idx], actions)
         for k, i in enumerate(idx):
             for _j, (task, env) in enumerate(zip(tasks, envs[i], strict=False)):
-                assert np.array_equal(obs[k], env._get_obs() if family != "mountaincar" else np.float32(env.state))
+                own = env.unwrapped
+                assert np.array_equal(obs[k], own._get_obs() if family != "mountaincar" else np.float32(own.state))
                 o, r, term, trunc, info = env.step(actions[k])
                 done = task.terminated(features)[k]
                 assert r == task.reward(features, task.terminated(features))[k]
                 assert term == done
                 for name, value in info.items():
                     assert np.array_equal(features[name][k], value), name
-        ended = np.array([envs[i][0].task.terminated({k: v[[n_]] for k, v in features.items()})[0]
+        ended = np.array([envs[i][0].unwrapped.task.terminated({k: v[[n_]] for k, v in features.items()})[0]
                           for n_, i in enumerate(idx)])
         running[idx[ended]] = False
         if not running.any():
             break
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_policies_act_in_the_unit_box_mapped_onto_the_whole_action_box(family):
+    """A policy's tanh action in [-1, 1] reaches the env's whole box (Pusher's is [-2, 2]), in
+    the env as the policies see it and in the simulator alike."""
+    spec = latent_envs.load_family(family)
+    env = spec.make_env(spec.task_ids[0])
+    own = env.unwrapped.action_space
+    assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+    sim = make_simulator(family, capacity=2)
+    sim.start(np.arange(2), np.array([0, 1]))
+    features = sim.step(np.arange(2), np.array([[-1.0] * own.shape[0], [1.0] * own.shape[0]], dtype=np.float32))
+    if "action" in features:
+        assert np.array_equal(np.reshape(features["action"], (2, -1)), np.stack([own.low, own.high]))
+    assert (family == "pusher") == (own.high[0] == 2)
 
 
 @pytest.mark.parametrize("task_id", ALL_TASKS)
@@ -146,7 +164,7 @@ def test_evaluate_equals_replaying_the_policy_in_the_gymnasium_env(task_id, medi
     seed, episodes = 11, 2
     result = latent_envs.evaluate(task_id, policies, episodes=episodes, seed=seed)
     fam = latent_envs.policy_family(family, "medium")
-    env = gym.make(task_id)
+    env = latent_envs.load_family(family).make_env(task_id)
     for i in range(len(policies)):
         net = fam.to_module(policies[i])
         for j in range(episodes):

@@ -483,6 +483,14 @@ class _Quadratic:
                                        "lengths": {"quadratic": np.ones((len(params), episodes), int)}})()
 
 
+@pytest.mark.parametrize("family", latent_envs.FAMILY_NAMES)
+def test_the_refinement_keeps_the_papers_step_to_spread_ratio_at_its_smaller_spread(family):
+    pgpe = latent_envs.load_family(family).pgpe
+    refiner = SearchSettings(refine="weights", refine_generations=7).refiner(pgpe)
+    assert (refiner["std_init"], refiner["generations"], refiner["popsize"]) == (0.05, 7, pgpe["popsize"])
+    assert refiner["center_lr"] / refiner["std_init"] == pytest.approx(pgpe["center_lr"] / pgpe["std_init"])
+
+
 @pytest.mark.parametrize("at_optimum", [False, True])
 def test_the_refinement_climbs_in_weight_space_and_never_returns_worse_than_its_start(at_optimum):
     from latent_envs.optim.optimize import _Budget, _refine

@@ -40,9 +40,10 @@ def tasks():
 
 
 def gym_returns(env_id: str, params: np.ndarray, seed: int, family: str = "hopper") -> list[float]:
-    """One episode per policy through ``gym.make(env_id)``, policy ``i`` reset with ``seed + i``."""
+    """One episode per policy through ``env_id`` as the policies see it (the family's ``make_env``),
+    policy ``i`` reset with ``seed + i``."""
+    env, returns = latent_envs.load_family(family).make_env(env_id), []
     family = latent_envs.policy_family(family, "medium")
-    env, returns = gym.make(env_id), []
     for i, p in enumerate(params):
         obs, _ = env.reset(seed=seed + i)
         total, done = 0.0, False

@@ -35,7 +35,7 @@ class AntTaskEnv(MujocoTaskEnv, AntEnv):
 
     ## Rewards
     ``x_velocity``, ``y_velocity``: the torso's displacement over the step / dt, as Ant-v5 computes
-    it; ``yaw_velocity``: the torso heading's change over the step (wrapped to (-pi, pi]) / dt.
+    it; ``yaw_velocity``: the torso heading's change over the step (wrapped to [-pi, pi)) / dt.
     ``AntStandard-v0`` is Ant-v5's reward without the contact cost, ``x_velocity + healthy - 0.5 *
     sum(action**2)``: that of ``gym.make("Ant-v5", include_cfrc_ext_in_observation=False,
     contact_cost_weight=0)`` and of Ant-v4's default. The others give 1 per step while the

@@ -123,7 +123,9 @@ class Simulator(ABC):
 
     @abstractmethod
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
-        """Apply ``(len(slots), A)`` actions; return the step's features of those slots."""
+        """Apply ``(len(slots), A)`` actions in ``[-1, 1]``, the policies' (mapped onto the env's
+        action box where it is another: :mod:`latent_envs.envs.wrappers`); return the step's
+        features of those slots."""
 
     def close(self) -> None:  # noqa: B027 - most simulators hold nothing to release
         """Release what it holds (worker processes, sub-envs)."""

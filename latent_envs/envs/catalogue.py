@@ -28,6 +28,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .wrappers import act_in_unit_box
+
 NAMESPACE = "latent_envs"
 #: every family of the catalogue: one ``tasks/<name>.json`` each, in alphabetical order
 FAMILY_NAMES: tuple[str, ...] = tuple(sorted(
@@ -141,17 +143,19 @@ class FamilySpec:
         return importlib.import_module(self.module).simulator(capacity, threads)
 
     def make_env(self, env_id: str, **kwargs: Any) -> gym.Env:
-        """``gym.make`` of its task ``env_id`` (``"HopperJump-v0"`` or ``"latent_envs/HopperJump-v0"``)."""
-        return gym.make(self.find_tasks([env_id])[0].env_id, **kwargs)
+        """``gym.make`` of its task ``env_id`` (``"HopperJump-v0"`` or ``"latent_envs/HopperJump-v0"``),
+        as its policies see it (:meth:`wrap_env`)."""
+        return self.wrap_env(gym.make(self.find_tasks([env_id])[0].env_id, **kwargs))
 
     def feature_names(self) -> tuple[str, ...]:
         """The names of the features its tasks' rewards and terminations read (a step's ``info``)."""
         return _feature_names(self.name)
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
-        """``env`` as it is: its policies see its task envs' observations and act in their ``[-1, 1]``
-        boxes."""
-        return env
+        """``env`` as its policies see it: its own observations, and actions in ``[-1, 1]``
+        (Gymnasium's ``RescaleAction`` where the env's box is another, as Pusher's ``[-2, 2]``;
+        :mod:`latent_envs.envs.wrappers`)."""
+        return act_in_unit_box(env)
 
     def to_json(self) -> str:
         """Its form in datasets and decoder cards: its name."""

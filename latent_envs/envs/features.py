@@ -1,4 +1,4 @@
-"""Features that several MuJoCo families measure alike, written once over a batch of states.
+"""Features (and an observation) that several MuJoCo families measure alike, written once over a batch of states.
 
 Each takes :data:`~latent_envs.envs.mujoco.State` mappings with any leading batch shape, as a
 family's ``measure`` does, and gives arrays for a batch, numpy scalars for one state.
@@ -20,13 +20,19 @@ def squared_action(after: State) -> np.ndarray:
     return np.sum(np.square(after["action"]), axis=-1)
 
 
+def planar_walker_observation(state: State) -> np.ndarray:
+    """A planar walker's observation (Hopper, Walker2d): ``qpos`` without ``rootx``, then ``qvel``
+    clipped to ``[-10, 10]``, as their Gymnasium envs observe it."""
+    return np.concatenate([state["qpos"][..., 1:], np.clip(state["qvel"], -10, 10)], axis=-1)
+
+
 def planar_walker(before: State, after: State, params: Mapping[str, Any]) -> Features:
     """A planar walker's features (Hopper, Walker2d: ``qpos`` starts with the torso's ``rootx``,
     ``rootz`` and ``rooty``), as their Gymnasium envs measure them: ``x_velocity`` and
     ``z_velocity`` (the step's displacement / dt), ``z``, ``pitch`` and ``unhealthy``.
 
-    Healthy means ``healthy_z_range`` and ``healthy_angle_range`` (open intervals; an upper bound
-    of None is none) and, where ``params`` has ``healthy_state_range`` (Hopper), every entry of
+    Healthy means ``healthy_z_range`` and ``healthy_angle_range`` (open intervals; a z upper
+    bound of None is none) and, where ``params`` has ``healthy_state_range`` (Hopper), every entry of
     ``qpos[2:]`` and ``qvel`` inside it.
     """
     qpos, dt = after["qpos"], params["dt"]

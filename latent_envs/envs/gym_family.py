@@ -44,12 +44,12 @@ import numpy as np
 import torch
 from gymnasium import spaces, utils
 from gymnasium.vector import AutoresetMode
-from gymnasium.wrappers import FlattenObservation, RescaleAction
 
 from .._checks import check_integer, check_number
 from .base import Simulator, Slots, Task
 from .catalogue import TaskSpec, find_task, user_tasks
 from .rewards import Features
+from .wrappers import Flattened, act_in_unit_box
 
 #: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
@@ -119,29 +119,13 @@ def registered_id(env_id: str, module: str | None = None) -> str:
     return env_id
 
 
-class _Rebuilt:
-    """A Gymnasium wrapper that pickles (and copies) by its constructor arguments: Gymnasium's
-    transform wrappers hold local functions, which do not pickle."""
-
-    def __reduce__(self) -> tuple[Any, tuple[gym.Env]]:
-        return functools.partial(type(self), **self._saved_kwargs), (self.env,)
-
-
-class _FlattenObservation(_Rebuilt, FlattenObservation):
-    pass
-
-
-class _RescaleAction(_Rebuilt, RescaleAction):
-    pass
-
-
 def adapt(env: gym.Env) -> gym.Env:
     """``env`` as the policies of a :class:`GymFamily` see it: a flat ``Box`` observation and a
     ``[-1, 1]`` action box (Gymnasium's ``FlattenObservation`` and ``RescaleAction`` where needed)."""
     name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
     if isinstance(env.observation_space, spaces.Dict) and all(
             isinstance(s, spaces.Box) for s in env.observation_space.spaces.values()):
-        env = _FlattenObservation(env)
+        env = Flattened(env)
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, spaces.Box) or len(obs.shape) != 1:
         raise ValueError(f"{name}: the observation space must be a 1-D Box or a Dict of Boxes, got {obs}")
@@ -150,9 +134,7 @@ def adapt(env: gym.Env) -> gym.Env:
     if not (np.isfinite(act.low).all() and np.isfinite(act.high).all()):
         raise ValueError(f"{name}: the action box must be bounded (policies act in [-1, 1], rescaled onto it), "
                          f"got {act}")
-    if not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
-        env = _RescaleAction(env, np.full(act.shape, -1, act.dtype), np.full(act.shape, 1, act.dtype))
-    return env
+    return act_in_unit_box(env)
 
 
 #: sub-envs of a rollout by default ("sync"); "async" starts one worker process per sub-env

@@ -73,7 +73,7 @@ class HalfCheetahTaskEnv(MujocoTaskEnv, HalfCheetahEnv):
     def start_memory(state: State) -> Memory:
         qpos = state["qpos"]
         zeros = np.zeros(qpos.shape[:-1])
-        return {"pitch0": qpos[..., 2].copy(), "front_turns": zeros, "back_turns": zeros}
+        return {"pitch0": qpos[..., 2].copy(), "front_turns": zeros, "back_turns": zeros.copy()}
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:

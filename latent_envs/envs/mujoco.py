@@ -33,6 +33,7 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from .base import Simulator, Slots, Task, TaskEnv
 from .catalogue import load_family
 from .rewards import Features
+from .wrappers import unit_action_map
 
 #: "qpos" ([n,] nq), "qvel" ([n,] nv), the family's derived fields and, after a step, its "action" ([n,] nu)
 State = Mapping[str, np.ndarray]
@@ -202,7 +203,9 @@ class MujocoSimulator(Simulator):
 
     Initial states come from a reference env's own ``reset(seed=...)``, so an episode starts
     exactly where ``env.reset(seed=...)`` does (a family with derived fields gets them computed
-    there by ``mj_forward``, as Gymnasium's ``set_state`` does). The policy forward between steps runs on one
+    there by ``mj_forward``, as Gymnasium's ``set_state`` does). Actions in ``[-1, 1]`` are mapped
+    onto the env's action box as ``RescaleAction`` maps them (:meth:`FamilySpec.wrap_env`), where the
+    box is another. The policy forward between steps runs on one
     torch thread: torch's spinning OpenMP workers and MuJoCo's threads slow each other down
     several-fold when both take every core.
     """
@@ -214,7 +217,8 @@ class MujocoSimulator(Simulator):
         self.family = env_cls.family
         self.capacity = capacity
         self._env = env_cls(next(iter(load_family(env_cls.family).tasks)))
-        self._params = env_cls.feature_params(self._env.model, self._env.dt)
+        self._params = self._env._params
+        self._to_env = unit_action_map(self._env.action_space)  # policies act in [-1, 1]
         self._batch = mujoco.batch.Batch(self._env.model, capacity, nthread=threads)
         self._names = ("qpos", "qvel", *env_cls.derived_fields)
         self._fields = {name: self._batch.bind(name) for name in (*self._names, "ctrl")}
@@ -243,6 +247,8 @@ class MujocoSimulator(Simulator):
         return self.env_cls.observe(self._state(slots))
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
+        if self._to_env is not None:
+            actions = self._to_env(actions)
         before = self._state(slots, self.env_cls.before_fields)
         if isinstance(slots, slice):
             before = {name: value.copy() for name, value in before.items()}

@@ -22,7 +22,8 @@ class PusherTaskEnv(MujocoTaskEnv, PusherEnv):
     """Pusher (a 7-joint arm and a cylinder on a table) with a behavioural task.
 
     ## Action Space
-    ``Box(-2, 2, (7,), float32)``: torques on the seven arm joints (Pusher-v5).
+    ``Box(-2, 2, (7,), float32)``: torques on the seven arm joints (Pusher-v5). Policies act in
+    ``[-1, 1]``, rescaled onto it (``load_family("pusher").make_env(id)``, the engine alike).
 
     ## Observation Space
     ``Box(-inf, inf, (23,), float64)``: Pusher-v5's: the arm's 7 joint angles and velocities and

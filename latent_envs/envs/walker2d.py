@@ -6,10 +6,9 @@ import functools
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 
-from .features import planar_walker, squared_action
+from .features import planar_walker, planar_walker_observation, squared_action
 from .mujoco import Memory, MujocoSimulator, MujocoTaskEnv, State
 from .rewards import Features
 
@@ -59,9 +58,7 @@ class Walker2dTaskEnv(MujocoTaskEnv, Walker2dEnv):
     def __init__(self, task: str = "Walker2dForward-v0", **kwargs: Any):
         super().__init__(task, **kwargs)
 
-    @staticmethod
-    def observe(state: State) -> np.ndarray:
-        return np.concatenate([state["qpos"][..., 1:], np.clip(state["qvel"], -10, 10)], axis=-1)
+    observe = staticmethod(planar_walker_observation)
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:

@@ -183,8 +183,7 @@ def optimize(
     def make_env() -> gym.Env:
         return spec.make_env(task_id, render_mode="rgb_array")
     settings = resolve_settings(settings, task, algo, generations, warm_start, refine)
-    # Parameter PGPE: the family's paper PGPE, from a smaller spread
-    refiner = {**task.pgpe, "generations": settings.refine_generations, "std_init": settings.refine_std}
+    refiner = settings.refiner(task.pgpe)  # Parameter PGPE around the decoded policy
     check_integer("final_episodes", final_episodes, 1, MAX_EPISODES + 1)
     check_integer("curve_episodes", curve_episodes, 0, MAX_EPISODES + 1)
     algo, generations, warm_start = settings.algo, settings.generations, settings.warm_start

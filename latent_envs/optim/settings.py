@@ -21,7 +21,9 @@ Past the decoder: with ``refine="weights"`` the search continues from the latent
 decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
 family's paper settings (its ``pgpe`` entry: population, learning rates) but the initial spread
 ``refine_std`` (0.05: the paper's 0.3-0.6 is made for a random start, and around a decoded policy
-its samples lose the behaviour), each candidate scored on the latent env's episodes per code. The
+its samples lose the behaviour) and a centre rate shrunk by the same factor (Adam moves every
+weight by about its rate each generation, so the paper's rate would step several spreads away
+from the decoded policy at once), each candidate scored on the latent env's episodes per code. The
 refined weights are then scored against the decoded ones on ``warm_episodes`` episodes (the same
 seeds for both), and the better is the solution, so the refinement never returns a policy that
 scored below its start.
@@ -127,6 +129,13 @@ class SearchSettings:
     def selection_episodes(self) -> int:
         """Episodes that choose among the restarts' solutions (none without restarts)."""
         return (self.restarts + 1) * self.warm_episodes if self.restarts else 0
+
+    def refiner(self, pgpe: Mapping[str, Any]) -> dict[str, Any]:
+        """The refinement's Parameter PGPE keywords from the family's paper PGPE ``pgpe``: its
+        population and rates, ``refine_generations``, the spread ``refine_std`` and the centre
+        rate scaled by the same factor (the paper's step-to-spread ratio)."""
+        return {**pgpe, "generations": self.refine_generations, "std_init": self.refine_std,
+                "center_lr": pgpe["center_lr"] * self.refine_std / pgpe["std_init"]}
 
     def refine_episodes(self, popsize: int, episodes: int) -> int:
         """Episodes the refinement runs at ``popsize`` (the family's PGPE population) and ``episodes``

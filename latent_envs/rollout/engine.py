@@ -3,9 +3,10 @@
 ``evaluate`` runs ``N`` policies for ``episodes`` episodes each. Episode ``j`` of policy ``i``
 starts where ``env.reset(seed=seed + i * episodes + j)`` of the registered Gymnasium env
 starts, and its observations, rewards and terminations are those of that env step for step
-(the physics and the rewards are the same functions, here on a batch). Replay one with::
+(the physics and the rewards are the same functions, here on a batch). Replay one in the env as
+the policies see it (``make_env``: actions in ``[-1, 1]``, rescaled where the env's box is another)::
 
-    env = gym.make(task_id)
+    env = load_family(family).make_env(task_id)
     obs, _ = env.reset(seed=seed + i * episodes + j)
     net = policy_family(family, size).to_module(policies[i])
     while True:
