@@ -114,18 +114,26 @@ class MujocoDefinition:
 
     @staticmethod
     def observe(state: State) -> np.ndarray:
+        """The observations of ``state`` (``qpos``, ``qvel`` and the ``derived_fields``, each of
+        any leading batch shape): ``(..., S)``, as the Gymnasium env's ``_get_obs`` gives them."""
         raise NotImplementedError
 
     @staticmethod
     def measure(before: State, after: State, memory: Memory, params: Mapping[str, Any]) -> tuple[Features, Memory]:
+        """The family's features of one step, from ``before`` (its ``before_fields``) to ``after``
+        (the whole state and ``action``, the env's action), and the memory after it; ``params`` is
+        :meth:`feature_params`'s. Arrays over the batch, numpy scalars for one state."""
         raise NotImplementedError
 
     @staticmethod
     def start_memory(state: State) -> Memory:
+        """What the features carry across steps (arrays over the batch), at an episode's start."""
         return {}
 
     @classmethod
     def feature_params(cls, model: mujoco.MjModel, dt: float) -> dict[str, Any]:
+        """The constants :meth:`measure` reads: ``dt``, the named ``joints`` and the catalogue's
+        ``parameters`` of the family; a family adds what its model gives (body ids)."""
         return {"dt": dt, "joints": named_joints(model), **load_family(cls.family).parameters}
 
     @classmethod
