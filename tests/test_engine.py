@@ -57,6 +57,27 @@ def test_random_policies_spread_over_mountain_car_tasks():
     assert "MountainCarHeight-v0" in result.summary()
 
 
+@pytest.mark.parametrize("task_id", ["MountainCarStandard-v0", "ReacherSpeed-v0"])
+def test_max_steps_ends_each_episode_as_a_shorter_time_limit_would(task_id, medium_policies, replay):
+    import gymnasium as gym
+
+    spec = latent_envs.find_task(task_id)
+    policy = latent_envs.policy_family(spec.family, "medium")
+    p = medium_policies[spec.family][:3]
+    cut = latent_envs.evaluate(task_id, p, episodes=2, seed=11, max_steps=17)
+    env = gym.make(spec.env_id, max_episode_steps=17)
+    for i in range(3):
+        for j in range(2):
+            total, steps = replay(env, policy, p[i], 11 + 2 * i + j)
+            assert cut.lengths[task_id][i, j] == steps <= 17
+            assert cut.returns[task_id][i, j] == pytest.approx(total, abs=1e-9)
+    whole = latent_envs.evaluate(task_id, p, episodes=2, seed=11)
+    longer = latent_envs.evaluate(task_id, p, episodes=2, seed=11, max_steps=10**6)  # the horizon bounds it
+    np.testing.assert_array_equal(longer.returns[task_id], whole.returns[task_id])
+    with pytest.raises(ValueError, match="max_steps must be a positive integer, got 0"):
+        latent_envs.evaluate(task_id, p, max_steps=0)
+
+
 def test_bad_inputs_fail_before_simulating(medium_policies):
     p = medium_policies["mountaincar"]
     with pytest.raises(ValueError, match="unknown task"):

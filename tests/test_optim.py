@@ -337,6 +337,7 @@ def test_every_latent_task_has_default_and_paper_settings():
     ({"popsize": 1}, "popsize must be an integer from 2 to"),
     ({"std_init": 0.0}, "std_init must be a finite number > 0"),
     ({"warm_start": 2, "warm_top": 3}, r"warm_top \(3\) cannot exceed warm_start \(2\)"),
+    ({"warm_start": 4, "warm_steps": 0}, "warm_steps must be an integer from 1 to"),
     ({"algo": "sac", "warm_start": 4}, "a warm start needs a search with a starting point"),
 ])
 def test_bad_search_settings_are_refused_by_name(bad, message):
@@ -373,6 +374,28 @@ def test_the_warm_start_scores_its_best_codes_again_and_starts_the_search_at_the
     assert result.env_steps == once.lengths[task].sum() + again.lengths[task].sum()
     saved = json.loads((tmp_path / "run" / "summary.json").read_text())["settings"]
     assert SearchSettings(**saved) == settings
+
+
+def test_a_truncated_first_look_scores_the_codes_on_their_first_warm_steps_steps(tmp_path, monkeypatch):
+    import latent_envs.optim.optimize as module
+
+    starts = []
+    monkeypatch.setattr(module, "_cma", lambda *a: starts.append(a[-2]) or a[-2])
+    settings = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=1, warm_start=12, warm_top=3,
+                              warm_episodes=2, warm_steps=30)
+    result = optimize(seed=3, out=tmp_path / "run", final_episodes=1, curve_episodes=0, settings=settings)
+    draws = np.random.default_rng([3, 12]).uniform(-1, 1, (12, 2)).astype(np.float32)
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=4).unwrapped
+    task = "MountainCarStandard-v0"
+    look = envs.evaluate_codes(envs.latent_code(draws), 3 + 4 + np.arange(12), 1, max_steps=30)
+    assert (look.lengths[task] <= 30).all()
+    top = np.argsort(-look.returns[task][:, 0], kind="stable")[:3]
+    again = envs.evaluate_codes(envs.latent_code(draws[top]), 3 + 4 + 12 + 2 * np.arange(3), 2)  # whole episodes
+    np.testing.assert_array_equal(starts[0], draws[top[int(np.argmax(again.returns[task].mean(axis=1)))]])
+    assert result.env_steps == look.lengths[task].sum() + again.lengths[task].sum()
+    whole = optimize(seed=3, out=tmp_path / "whole", final_episodes=1, curve_episodes=0,
+                     settings=settings.replace(warm_steps=None))
+    assert whole.env_steps > result.env_steps  # random Mountain Car codes rarely end before 30 steps
 
 
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):

@@ -182,19 +182,19 @@ class _LatentProblem:
             self.decoder = load_decoder(self.bundled)
 
     def evaluate(self, codes: np.ndarray, seeds: np.ndarray, episodes: int | None = None,
-                 device: Device = "cpu") -> Evaluation:
+                 device: Device = "cpu", max_steps: int | None = None) -> Evaluation:
         """The one path that scores latent codes: decode ``(n, k)`` codes and run policy ``i``'s
         ``episodes`` (default: the problem's) from ``reset(seed=seeds[i] + j)``, all in one batched
-        rollout of :func:`latent_envs.evaluate`."""
-        return self.evaluate_params(self.decoder.decode(codes, device), seeds, episodes, device)
+        rollout of :func:`latent_envs.evaluate` (episodes of at most ``max_steps`` steps)."""
+        return self.evaluate_params(self.decoder.decode(codes, device), seeds, episodes, device, max_steps)
 
     def evaluate_params(self, params: np.ndarray, seeds: np.ndarray, episodes: int | None = None,
-                        device: Device = "cpu") -> Evaluation:
+                        device: Device = "cpu", max_steps: int | None = None) -> Evaluation:
         """:meth:`evaluate` of ``(n, P)`` policy weights of the decoder's family, as they are."""
         if self.task_ids is None:
             raise ValueError(f"{self.own_id} is not a catalogue task: only a loop over the env scores codes")
         return evaluate(self.task_ids, params, policy=self.decoder.family, episodes=episodes or self.episodes,
-                        seed=np.asarray(seeds, dtype=np.int64), progress=False, device=device)
+                        seed=np.asarray(seeds, dtype=np.int64), max_steps=max_steps, progress=False, device=device)
 
     def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Latent codes ``batch + (k,)`` and whether each was clipped, from actions (of any
@@ -419,11 +419,12 @@ class LatentVectorEnv(VectorEnv):
         """The latent code(s) ``(..., k)`` a step decodes for ``action`` (mapped and clipped)."""
         return self._problem.codes(action)[0]
 
-    def evaluate_codes(self, codes: np.ndarray, seeds: np.ndarray, episodes: int | None = None) -> Evaluation:
+    def evaluate_codes(self, codes: np.ndarray, seeds: np.ndarray, episodes: int | None = None,
+                       max_steps: int | None = None) -> Evaluation:
         """Returns of ``(n, k)`` latent codes (not actions: see :meth:`latent_code`), policy ``i``'s
         episode ``j`` from ``reset(seed=seeds[i] + j)``, ``episodes`` each (default: the env's):
-        the rollout a step runs, without the step's seeding."""
-        return self._problem.evaluate(codes, seeds, episodes, self.device)
+        the rollout a step runs, without the step's seeding; ``max_steps`` cuts each episode short."""
+        return self._problem.evaluate(codes, seeds, episodes, self.device, max_steps)
 
     def evaluate_params(self, params: np.ndarray, seeds: np.ndarray, episodes: int | None = None) -> Evaluation:
         """:meth:`evaluate_codes` of ``(n, P)`` policy weights of the decoder's family, not decoded:

@@ -361,7 +361,8 @@ def _steps(info: dict[str, Any]) -> int:
 def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
                 budget: _Budget) -> list[np.ndarray]:
     """The warm start's best actions (codes), best first: ``warm_start`` uniform ones scored on
-    one episode each, from seeds after the search's first generation's, then the ``warm_top`` best
+    one episode each (of at most ``warm_steps`` steps), from seeds after the search's first
+    generation's, then the ``warm_top`` best
     on ``warm_episodes`` episodes each, from the seeds after those, ranked by that mean (without
     ``warm_top``, the one best); one generation of the curve. Under a budget, the codes are the
     first of the same draws that fit in half of it, in the worst case."""
@@ -373,7 +374,7 @@ def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, reco
         n, top = max(1, n * fits // (n + top * k)), top * fits // (n + top * k)
     actions = actions[:n]
     first = seed + envs.num_envs * envs.episodes
-    result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1)
+    result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1, settings.warm_steps)
     rewards = result.returns[task][:, 0]
     steps = int(result.lengths[task].sum())
     ranked = actions[[int(np.argmax(rewards))]]

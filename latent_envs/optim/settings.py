@@ -11,8 +11,10 @@ CMA-ES, whose step size adapts, refines it; PGPE from the box's centre stays in 
 it meets, and its fixed spread keeps sampling across the edges of narrow ridges.
 
 The warm start: ``warm_start`` codes drawn uniformly from the latent env's action space are
-scored on one episode each, in one batched rollout; the ``warm_top`` best are scored again on
-``warm_episodes`` episodes each, and the best mean is where the search starts. With ``restarts``
+scored on one episode each, in one batched rollout (cut short at ``warm_steps`` steps where it is
+set: a first look that ranks the codes at a fraction of their episodes' cost); the ``warm_top``
+best are scored again on ``warm_episodes`` whole episodes each, and the best mean is where the
+search starts. With ``restarts``
 the search runs ``1 + restarts`` times, each from the next of those codes (best first, seeds
 ``seed + r``), and the solution of each is scored on ``warm_episodes`` episodes: the best is the
 result. Every one of those episodes counts in the env steps used.
@@ -72,6 +74,7 @@ class SearchSettings:
     warm_start: int = 0
     warm_top: int = 0
     warm_episodes: int = 1
+    warm_steps: int | None = None
     restarts: int = 0
     refine: str | None = None
     refine_generations: int = 100
@@ -82,6 +85,8 @@ class SearchSettings:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, (low, high) in BOUNDS.items():
             object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
+        if self.warm_steps is not None:
+            object.__setattr__(self, "warm_steps", check_integer("warm_steps", self.warm_steps, 1, 1_000_001))
         for name in ("std_init", "center_lr", "std_lr", "center_lr_final", "refine_std"):
             check_number(name, getattr(self, name), high=MAX_RATE)
         if self.refine is not None and self.refine not in REFINE:

@@ -137,6 +137,7 @@ def evaluate(
     policy: str | MLPPolicyFamily | None = None,
     episodes: int = 1,
     seed: int | Sequence[int] | np.ndarray = 0,
+    max_steps: int | None = None,
     threads: int | None = None,
     chunk_size: int | None = None,
     progress: bool | None = None,
@@ -158,6 +159,9 @@ def evaluate(
         episodes: episodes per policy.
         seed: episode ``j`` of policy ``i`` starts as ``reset(seed=seed + i * episodes + j)``;
             or ``(N,)`` seeds, one per policy: its episode ``j`` starts at ``seed[i] + j``.
+        max_steps: each episode ends after at most this many steps (default: the family's
+            horizon, which also bounds it), as if its time limit were shorter: a first look at
+            many policies.
         threads: threads at most, for the simulation and the policy forward (default: the CPUs
             this process may use, at most ``torch.get_num_threads()``); small chunks use fewer.
         chunk_size: episodes simulated at once (default: the family's, within memory and cache).
@@ -180,6 +184,9 @@ def evaluate(
     if n_policies == 0:
         raise ValueError("no policies to evaluate (N = 0)")
     check_integer("episodes", episodes)
+    horizon = family.max_episode_steps
+    if max_steps is not None:
+        horizon = min(horizon, check_integer("max_steps", max_steps))
     for name, value in (("chunk_size", chunk_size), ("threads", threads)):
         if value is not None:
             check_integer(name, value)
@@ -197,7 +204,7 @@ def evaluate(
                disable=(not progress) if progress is not None else None)
     with bar, contextlib.closing(family.simulator(capacity, sim_threads, vectorization)) as sim, \
             _torch_threads(sim.torch_threads or torch_threads):
-        _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, family.max_episode_steps, returns, lengths,
+        _run(sim, policy_fam, source, episodes, starts.ravel(), compiled, horizon, returns, lengths,
              bar.update, device, on_observe)
     shape = (n_policies, episodes)
     return Evaluation(
