@@ -1,4 +1,5 @@
-"""Copies of the quick trial (``latent-envs optimize``) run together against one alone.
+"""Copies of Mountain Car standard's Latent PGPE (``latent-envs optimize --settings paper``) run
+together against one alone.
 
 Users run seeds side by side: each copy should take about its fair share of the cores, not
 spin threads against the others. This starts one copy alone, then ``--copies`` copies at once
@@ -20,17 +21,18 @@ from pathlib import Path
 
 
 def run(copies: int, out: Path) -> tuple[float, list[dict]]:
-    """Start ``copies`` quick trials at once; return the wall time until the last ends and their summaries."""
+    """Start ``copies`` searches at once; return the wall time until the last ends and their summaries."""
     folders = [out / f"copy{i}" for i in range(copies)]
     for folder in folders:
         shutil.rmtree(folder, ignore_errors=True)
     start = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-m", "latent_envs.cli", "optimize", "--quiet", "--out", str(f)],
+    procs = [subprocess.Popen([sys.executable, "-m", "latent_envs.cli", "optimize", "--settings", "paper", "--quiet",
+                              "--out", str(f)],
                               stdout=subprocess.DEVNULL) for f in folders]
     codes = [p.wait() for p in procs]
     elapsed = time.perf_counter() - start
     if any(codes):
-        raise SystemExit(f"a quick trial failed (exit codes {codes})")
+        raise SystemExit(f"a search failed (exit codes {codes})")
     return elapsed, [json.loads((f / "summary.json").read_text()) for f in folders]
 
 
@@ -43,7 +45,7 @@ def main() -> None:
     together, summaries = run(args.copies, args.out / "together")
     same = all(s["latent_code"] == reference["latent_code"] and s["final_return_mean"] == reference["final_return_mean"]
                for s in summaries)
-    print(f"one quick trial alone: {alone:.1f} s; {args.copies} together: {together:.1f} s "
+    print(f"one search alone: {alone:.1f} s; {args.copies} together: {together:.1f} s "
           f"({together / alone:.2f}x for {args.copies}x the work); identical results: {same}")
 
 

@@ -399,8 +399,10 @@ def test_a_truncated_first_look_scores_the_codes_on_their_first_warm_steps_steps
 
 
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):
-    standard = latent_envs.find_task("MountainCarStandard-v0")  # the quick trial's: the paper's Latent PGPE
-    assert search_settings(standard) == search_settings(standard, "paper")
+    standard = latent_envs.find_task("MountainCarStandard-v0")  # the quick trial's: a first look, then CMA-ES
+    quick = search_settings(standard)
+    assert (quick.algo, quick.warm_steps, quick.restarts) == ("cma", 100, 0)
+    assert search_settings(standard, "paper").algo == "pgpe"
     task = latent_envs.find_task("MountainCarLeft-v0")
     out = tmp_path / "run"
     assert main(["optimize", task.latent_env_id, "--generations", "2", "--warm-start", "20", "--final-episodes", "1",
@@ -479,7 +481,7 @@ def test_until_solved_stops_at_the_first_evaluation_that_reaches_the_threshold(t
 
 
 def test_a_budget_below_one_generation_is_refused_naming_the_least(tmp_path, capsys):
-    with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 3,996 env steps \(4 episodes"):
+    with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 7,992 env steps \(8 episodes"):
         optimize(out=tmp_path / "run", budget=3_000)
     assert main(["optimize", "--budget", "0", "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "budget must be a positive integer" in capsys.readouterr().err
