@@ -18,7 +18,10 @@ deterministic policy), and a final return on 100 episodes (seeds from 2^31). Eac
 task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``benchmarks/results/compare``,
 kept in the repository, so the report is remade from them), atomically, with the settings it
 ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way starts again,
-and so does a run whose settings have changed since, e.g. the defaults or the budget).
+and so does a run whose settings have changed since, e.g. the defaults or the budget). An
+off-policy SB3 run (SAC, TD3, DDPG) saves a checkpoint every 20,000 env steps,
+``OUT/<task>/<method>-seed<S>/sb3-checkpoint.safetensors`` (safetensors and JSON, no pickle), and a
+killed run resumes from it exactly: the same records as a run that never stopped.
 The figures and the table come from the finished runs: per task, mean and 95% confidence
 interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
 steps of all their points from the step at which every run has its first point (after a warm
@@ -40,6 +43,7 @@ import dataclasses
 import json
 import time
 from collections.abc import Callable
+from operator import attrgetter
 from pathlib import Path
 
 import gymnasium as gym
@@ -149,12 +153,16 @@ def sb3_model(algo: str, task: str, seed: int, settings: dict) -> object:
 
 
 Method = Callable[[str, int, Path, float], tuple[Curve, list[float], int]]
+CHECKPOINT = "sb3-checkpoint.safetensors"  # an off-policy SB3 run's checkpoint, in its run's folder
+CHECKPOINT_STEPS = 20_000  # env steps between checkpoints (rounded up to whole rollouts)
 
 
 def sb3_method(algo: str, size: str = "medium") -> Method:
     def run(task: str, seed: int, folder: Path, scale: float) -> tuple[Curve, list[float], int]:
         from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+        start = time.perf_counter()
         settings = sb3_settings(algo, task, scale, size)
         model = sb3_model(algo, task, seed, settings)
         test = gym.make(latent_envs.find_task(task).env_id)
@@ -180,10 +188,174 @@ def sb3_method(algo: str, size: str = "medium") -> Method:
                     curve.append((self.num_timesteps, float(np.mean(score(CURVE_EPISODES, first)))))
                 return True
 
-        model.learn(total_timesteps=steps, callback=Curves())
+        if not isinstance(model, OffPolicyAlgorithm):
+            model.learn(total_timesteps=steps, callback=Curves())
+            return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
+        # an off-policy run learns in chunks of whole rollouts, each ending in a checkpoint that a
+        # later run resumes from, step for step as if it had never stopped
+        checkpoint, key = folder / CHECKPOINT, {"task": task, "seed": seed, "settings": settings}
+        earlier = 0.0
+        saved = load_sb3_state(model, checkpoint, key) if checkpoint.exists() else None
+        if saved is not None:
+            curve, earlier = [tuple(point) for point in saved["curve"]], saved["seconds"]
+        rollout = model.train_freq.frequency * model.n_envs
+        chunk = -(-CHECKPOINT_STEPS // rollout) * rollout
+        while model.num_timesteps < steps:
+            model.learn(total_timesteps=min(chunk, steps - model.num_timesteps), callback=Curves(),
+                        reset_num_timesteps=False)
+            save_sb3_state(model, checkpoint, {**key, "curve": curve,
+                                               "seconds": earlier + time.perf_counter() - start})
         return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
 
     return run
+
+
+# -- an SB3 off-policy run's checkpoint: safetensors arrays and JSON, never a pickle ------------------------
+_WRAPPER_STATE = {"Monitor": ("rewards", "needs_reset", "total_steps"), "TimeLimit": ("_elapsed_steps",)}
+_MODEL_ARRAYS = ("_last_obs", "_last_original_obs", "_last_episode_starts")
+_MODEL_COUNTS = ("num_timesteps", "_episode_num", "_n_updates")
+
+
+def _env_arrays(env: gym.Env) -> dict[str, np.ndarray]:
+    """A plain task env's state as arrays: its own array attributes, its episode memory and every
+    array of its MuJoCo data (the integration state, the solver's warm start and the derived
+    quantities that its next step reads)."""
+    env = env.unwrapped
+    arrays = {f"env.{k}": v for k, v in vars(env).items() if isinstance(v, np.ndarray)}
+    arrays |= {f"memory.{k}": v for k, v in (getattr(env, "_memory", None) or {}).items()}
+    data = getattr(env, "data", None)
+    if data is not None:
+        arrays |= {f"mujoco.{k}": getattr(data, k) for k in dir(data)
+                   if not k.startswith("_") and isinstance(getattr(data, k), np.ndarray)}
+        arrays["time.mujoco"] = np.array(data.time)
+    return arrays
+
+
+def _set_env_arrays(env: gym.Env, arrays: dict[str, np.ndarray]) -> None:
+    env = env.unwrapped
+    if hasattr(env, "_memory"):
+        env._memory = {}
+    for key, value in arrays.items():
+        kind, _, name = key.partition(".")
+        if kind == "env":
+            setattr(env, name, value.copy())
+        elif kind == "memory":
+            env._memory[name] = value.copy()
+        elif kind == "mujoco" and getattr(env.data, name).shape == value.shape:
+            getattr(env.data, name)[...] = value  # the constraint rows (efc_*) of the last step are recomputed
+    if "time.mujoco" in arrays:
+        env.data.time = float(arrays["time.mujoco"])
+
+
+def _torch_state(model: object) -> dict[str, torch.Tensor]:
+    """The model's networks, optimizers' moments and torch variables (SB3's own save list)."""
+    names, variables = model._get_torch_save_params()
+    tensors = {}
+    for name in names:
+        owner, state = attrgetter(name)(model), attrgetter(name)(model).state_dict()
+        if isinstance(owner, torch.optim.Optimizer):
+            tensors |= {f"{name}/state/{i}/{k}": t for i, moments in state["state"].items() for k, t in moments.items()}
+        else:
+            tensors |= {f"{name}/{k}": t for k, t in state.items()}
+    return tensors | {name: attrgetter(name)(model) for name in variables or ()}
+
+
+def save_sb3_state(model: object, path: Path, extra: dict) -> None:
+    """Everything an off-policy SB3 run's next step depends on, into one safetensors file: its
+    networks and optimizers, its replay buffer, its last observation, its env's simulator state,
+    wrappers and random generators, the global random generators (NumPy's samples the replay
+    buffer, torch's the actions), and ``extra`` (JSON) in the metadata."""
+    import random
+
+    from safetensors.numpy import save_file
+
+    env = model.env.envs[0]
+    buffer = {f"buffer.{k}": v for k, v in vars(model.replay_buffer).items() if isinstance(v, np.ndarray)}
+    algo_name, keys, pos, has_gauss, cached = np.random.get_state()
+    arrays = {**{f"torch.{k}": t.detach().cpu().numpy() for k, t in _torch_state(model).items()},
+              **buffer, **{f"model.{k}": getattr(model, k) for k in _MODEL_ARRAYS}, **_env_arrays(env),
+              "rng.torch": torch.get_rng_state().numpy(), "rng.numpy": keys}
+    wrappers, wrapper = {}, env
+    while isinstance(wrapper, gym.Wrapper):
+        wrappers |= {f"{type(wrapper).__name__}.{k}": getattr(wrapper, k) for k in _WRAPPER_STATE.get(
+            type(wrapper).__name__, ())}
+        wrapper = wrapper.env
+    state = {"extra": extra, "counts": {k: int(getattr(model, k)) for k in _MODEL_COUNTS},
+             "buffer": {"pos": int(model.replay_buffer.pos), "full": bool(model.replay_buffer.full)},
+             "wrappers": wrappers, "numpy": [algo_name, pos, has_gauss, cached], "python": random.getstate(),
+             "env_rng": env.unwrapped.np_random.bit_generator.state,
+             "action_rng": model.action_space.np_random.bit_generator.state}
+    atomic_write(path, lambda tmp: save_file({k: np.require(v, requirements='C') for k, v in arrays.items()}, tmp,
+                                             metadata={"state": json.dumps(state)}))
+
+
+def _saved_state(path: Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), "np") as file:
+        return json.loads(file.metadata()["state"])
+
+
+def checkpoint_seconds(path: Path) -> float:
+    """The seconds a run had spent when it saved the checkpoint ``path`` (0 without one)."""
+    return _saved_state(path)["extra"]["seconds"] if path.exists() else 0.0
+
+
+def load_sb3_state(model: object, path: Path, key: dict) -> dict | None:
+    """Put the run that :func:`save_sb3_state` saved into ``model`` (built with the same settings)
+    and return its ``extra``; None (and ``model`` untouched) where ``key``, the run's task, seed
+    and settings, is not the checkpoint's: that run starts afresh."""
+    import random
+
+    from safetensors.numpy import load_file
+
+    state = _saved_state(path)
+    if json.loads(json.dumps(key)) != {k: state["extra"].get(k) for k in key}:
+        print(f"{path}: the checkpoint of other settings; the run starts afresh", flush=True)
+        return None
+    arrays = load_file(str(path))
+    model.env.reset()  # the wrappers' first reset; the state below then replaces the env's
+    names, variables = model._get_torch_save_params()
+    tensors = {k.removeprefix("torch."): torch.from_numpy(v) for k, v in arrays.items() if k.startswith("torch.")}
+    for name in names:
+        owner = attrgetter(name)(model)
+        prefix = f"{name}/"
+        mine = {k.removeprefix(prefix): t for k, t in tensors.items() if k.startswith(prefix)}
+        if isinstance(owner, torch.optim.Optimizer):
+            moments: dict[int, dict] = {}
+            for k, t in mine.items():
+                _, i, moment = k.split("/")
+                moments.setdefault(int(i), {})[moment] = t
+            owner.load_state_dict({**owner.state_dict(), "state": moments})
+        else:
+            owner.load_state_dict(mine)
+    with torch.no_grad():
+        for name in variables or ():
+            attrgetter(name)(model).copy_(tensors[name])
+    for k, v in arrays.items():
+        kind, _, name = k.partition(".")
+        if kind == "buffer":
+            setattr(model.replay_buffer, name, v)
+        elif kind == "model":
+            setattr(model, name, v)
+    model.replay_buffer.pos, model.replay_buffer.full = state["buffer"]["pos"], state["buffer"]["full"]
+    for k, v in state["counts"].items():
+        setattr(model, k, v)
+    env = model.env.envs[0]
+    _set_env_arrays(env, {k: v for k, v in arrays.items() if k.split(".")[0] in ("env", "memory", "mujoco", "time")})
+    wrapper = env
+    while isinstance(wrapper, gym.Wrapper):
+        for k in _WRAPPER_STATE.get(type(wrapper).__name__, ()):
+            setattr(wrapper, k, state["wrappers"][f"{type(wrapper).__name__}.{k}"])
+        wrapper = wrapper.env
+    env.unwrapped.np_random.bit_generator.state = state["env_rng"]
+    model.action_space.np_random.bit_generator.state = state["action_rng"]
+    torch.set_rng_state(torch.from_numpy(arrays["rng.torch"]))
+    algo_name, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((algo_name, arrays["rng.numpy"], pos, has_gauss, cached))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    return state["extra"]
 
 
 SB3 = ("ppo", "sac", "td3", "ddpg")
@@ -221,12 +393,17 @@ def method_settings(task: str, name: str, scale: float) -> dict:
 def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
     """One run into the JSON file ``path`` (a Ray task)."""
     torch.set_num_threads(1)
-    start = time.perf_counter()
-    curve, final, used = method(name)(task, seed, Path(path).with_suffix(""), scale)
+    start, folder = time.perf_counter(), Path(path).with_suffix("")
+    earlier = checkpoint_seconds(folder / CHECKPOINT)
+    curve, final, used = method(name)(task, seed, folder, scale)
     record = {"task": task, "method": name, "seed": seed, "scale": scale, "curve": curve, "final_returns": final,
-              "env_steps": used, "seconds": time.perf_counter() - start,
+              "env_steps": used, "seconds": earlier + time.perf_counter() - start,
               "settings": method_settings(task, name, scale)}
     atomic_write(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(record)))
+    if (folder / CHECKPOINT).exists():
+        (folder / CHECKPOINT).unlink()
+        if not any(folder.iterdir()):
+            folder.rmdir()
     return path
 
 

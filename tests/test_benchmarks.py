@@ -150,3 +150,64 @@ def test_a_smaller_budget_needs_its_own_folder(compare, monkeypatch):
     monkeypatch.setattr("sys.argv", ["compare.py", "--scale", "0.01"])
     with pytest.raises(SystemExit):
         compare.main()
+
+
+def test_an_off_policy_run_stopped_after_a_checkpoint_resumes_as_if_it_had_never_stopped(compare, tmp_path,
+                                                                                          monkeypatch):
+    """SAC on Ant (MuJoCo contacts, an episode cut mid-way): learnt in checkpointed chunks, or
+    stopped after its first checkpoint and resumed by a fresh model, it ends where one ``learn``
+    ends, to the bit."""
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+
+    import latent_envs
+
+    task = "AntStandard-v0"
+    monkeypatch.setattr(compare, "budget", lambda task, scale=1.0: 224)
+    for name, value in {"CURVE_POINTS": 1, "CURVE_EPISODES": 1, "FINAL_EPISODES": 1, "CHECKPOINT_STEPS": 128}.items():
+        monkeypatch.setattr(compare, name, value)
+    straight = compare.sb3_method("sac")(task, 0, tmp_path / "straight", 1.0)
+
+    save = compare.save_sb3_state
+
+    def save_then_stop(*args):
+        save(*args)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compare, "save_sb3_state", save_then_stop)
+    path = tmp_path / task / "sac-seed0.json"
+    with pytest.raises(KeyboardInterrupt):
+        compare.run_one(task, "sac", 0, str(path), 1.0)
+    checkpoint = path.with_suffix("") / compare.CHECKPOINT
+    assert compare._saved_state(checkpoint)["counts"]["num_timesteps"] == 128 and not path.exists()
+    monkeypatch.setattr(compare, "save_sb3_state", save)
+    compare.run_one(task, "sac", 0, str(path), 1.0)
+    record = json.loads(path.read_text())
+    assert (record["curve"], record["final_returns"], record["env_steps"]) == (
+        [list(point) for point in straight[0]], straight[1], straight[2])
+    assert not path.with_suffix("").exists()  # the checkpoint goes once the record is written
+
+    settings = compare.sb3_settings("sac", task)
+    model = compare.sb3_model("sac", task, 0, settings)
+    model.learn(total_timesteps=settings["total_timesteps"])
+    env = gym.make(latent_envs.find_task(task).env_id)
+    obs, _ = env.reset(seed=compare.EVAL_SEED)
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
+        total, done = total + float(reward), terminated or truncated
+    assert straight[1] == [total]
+
+
+def test_a_checkpoint_of_other_settings_is_left_and_the_run_starts_afresh(compare, tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.setattr(compare, "budget", lambda task, scale=1.0: 64)
+    model = compare.sb3_model("sac", TASK, 0, compare.sb3_settings("sac", TASK))
+    model.learn(total_timesteps=64)
+    path = tmp_path / compare.CHECKPOINT
+    key = {"task": TASK, "seed": 0, "settings": compare.sb3_settings("sac", TASK)}
+    compare.save_sb3_state(model, path, {**key, "curve": [], "seconds": 1.5})
+    assert compare.checkpoint_seconds(path) == 1.5
+    fresh = compare.sb3_model("sac", TASK, 0, compare.sb3_settings("sac", TASK))
+    assert compare.load_sb3_state(fresh, path, {**key, "seed": 1}) is None and fresh.num_timesteps == 0
+    assert compare.load_sb3_state(fresh, path, key)["seconds"] == 1.5 and fresh.num_timesteps == 64
