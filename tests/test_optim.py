@@ -398,6 +398,23 @@ def test_a_truncated_first_look_scores_the_codes_on_their_first_warm_steps_steps
     assert whole.env_steps > result.env_steps  # random Mountain Car codes rarely end before 30 steps
 
 
+def test_under_a_budget_a_first_look_is_reserved_its_own_steps_not_the_horizon(tmp_path, monkeypatch):
+    import latent_envs.optim.optimize as module
+    from latent_envs.latent.latent_env import LatentVectorEnv
+
+    looked, evaluate = [], LatentVectorEnv.evaluate_codes
+    monkeypatch.setattr(LatentVectorEnv, "evaluate_codes", lambda self, codes, *a, **k: looked.append(len(codes))
+                        or evaluate(self, codes, *a, **k))
+    monkeypatch.setattr(module, "_cma", lambda *a: a[-2])
+    settings = SearchSettings(algo="cma", popsize=8, std_init=0.2, generations=1, warm_start=64, warm_top=4,
+                              warm_episodes=1, warm_steps=100)
+    for steps, codes in ((100, [64, 4]), (None, [18, 1])):  # 64 × 100 + 4 × 999 fit in 20,000; 68 × 999 do not
+        looked.clear()
+        result = optimize(seed=0, out=tmp_path / f"run{steps}", final_episodes=1, curve_episodes=0, budget=40_000,
+                          settings=settings.replace(warm_steps=steps))
+        assert looked[:2] == codes and result.env_steps <= 40_000
+
+
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):
     standard = latent_envs.find_task("MountainCarStandard-v0")  # the quick trial's: a first look, then CMA-ES
     quick = search_settings(standard)

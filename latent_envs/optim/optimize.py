@@ -34,6 +34,7 @@ import contextlib
 import csv
 import functools
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -148,7 +149,8 @@ def optimize(
         budget: the most env steps the whole search may use (warm start, generations, restarts,
             selection; the curve's and the final evaluation's episodes are not counted). A batch of
             episodes runs only if it fits in the worst case, every episode running the whole time
-            limit, so the search never exceeds it; the warm start takes at most half of it. The
+            limit (a first look its ``warm_steps``), so the search never exceeds it; the warm start
+            takes at most half of it. The
             search then stops where it is, with the solution it holds (see :class:`OptimizeResult`
             ``stopped``). Default: none, the settings' generations bound the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
@@ -326,11 +328,13 @@ class _Budget:
         self.used += steps
         return self.used
 
+    def room(self, share: float = 1.0) -> float:
+        """The env steps in ``share`` of what is left (inf without a limit)."""
+        return math.inf if self.limit is None else max(0, int((self.limit - self.used) * share))
+
     def affordable(self, episodes: int, share: float = 1.0) -> int:
         """How many of ``episodes`` fit, in the worst case, in ``share`` of what is left."""
-        if self.limit is None:
-            return episodes
-        return max(0, min(episodes, int((self.limit - self.used) * share) // self.horizon))
+        return episodes if self.limit is None else min(episodes, int(self.room(share)) // self.horizon)
 
     def require(self, episodes: int) -> None:
         """Stop the search (:class:`_Stopped`) unless ``episodes`` fit."""
@@ -365,13 +369,15 @@ def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, reco
     generation's, then the ``warm_top`` best
     on ``warm_episodes`` episodes each, from the seeds after those, ranked by that mean (without
     ``warm_top``, the one best); one generation of the curve. Under a budget, the codes are the
-    first of the same draws that fit in half of it, in the worst case."""
+    first of the same draws that fit in half of it, in the worst case (every first look all its
+    ``warm_steps``, every second one the whole horizon)."""
     space, n, task = envs.single_action_space, settings.warm_start, envs.task_id
     actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
     top, k = settings.warm_top, settings.warm_episodes
-    fits = budget.affordable(n + top * k, share=0.5)
-    if fits < n + top * k:  # the same proportions, smaller
-        n, top = max(1, n * fits // (n + top * k)), top * fits // (n + top * k)
+    worst = n * min(settings.warm_steps or budget.horizon, budget.horizon) + top * k * budget.horizon
+    room = budget.room(share=0.5)
+    if worst > room:  # the same proportions, smaller
+        n, top = max(1, int(n * room) // worst), int(top * room) // worst
     actions = actions[:n]
     first = seed + envs.num_envs * envs.episodes
     result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1, settings.warm_steps)
