@@ -232,19 +232,18 @@ def _env_arrays(env: gym.Env) -> dict[str, np.ndarray]:
 
 
 def _set_env_arrays(env: gym.Env, arrays: dict[str, np.ndarray]) -> None:
-    env = env.unwrapped
-    if hasattr(env, "_memory"):
-        env._memory = {}
-    for key, value in arrays.items():
+    """Put back the arrays of :func:`_env_arrays` (under the env's own names only)."""
+    for key, current in _env_arrays(env).items():
         kind, _, name = key.partition(".")
+        value = arrays[key]
         if kind == "env":
-            setattr(env, name, value.copy())
+            setattr(env.unwrapped, name, value.copy())
         elif kind == "memory":
-            env._memory[name] = value.copy()
-        elif kind == "mujoco" and getattr(env.data, name).shape == value.shape:
-            getattr(env.data, name)[...] = value  # the constraint rows (efc_*) of the last step are recomputed
-    if "time.mujoco" in arrays:
-        env.data.time = float(arrays["time.mujoco"])
+            env.unwrapped._memory[name] = value.copy()
+        elif kind == "time":
+            env.unwrapped.data.time = float(value)
+        elif current.shape == value.shape:
+            current[...] = value  # the constraint rows (efc_*) that the last step sized are recomputed
 
 
 def _torch_state(model: object) -> dict[str, torch.Tensor]:
@@ -332,17 +331,16 @@ def load_sb3_state(model: object, path: Path, key: dict) -> dict | None:
     with torch.no_grad():
         for name in variables or ():
             attrgetter(name)(model).copy_(tensors[name])
-    for k, v in arrays.items():
-        kind, _, name = k.partition(".")
-        if kind == "buffer":
-            setattr(model.replay_buffer, name, v)
-        elif kind == "model":
-            setattr(model, name, v)
-    model.replay_buffer.pos, model.replay_buffer.full = state["buffer"]["pos"], state["buffer"]["full"]
-    for k, v in state["counts"].items():
-        setattr(model, k, v)
+    for name, value in list(vars(model.replay_buffer).items()):
+        if isinstance(value, np.ndarray):
+            setattr(model.replay_buffer, name, arrays[f"buffer.{name}"])
+    for name in _MODEL_ARRAYS:
+        setattr(model, name, arrays[f"model.{name}"])
+    model.replay_buffer.pos, model.replay_buffer.full = int(state["buffer"]["pos"]), bool(state["buffer"]["full"])
+    for name in _MODEL_COUNTS:
+        setattr(model, name, int(state["counts"][name]))
     env = model.env.envs[0]
-    _set_env_arrays(env, {k: v for k, v in arrays.items() if k.split(".")[0] in ("env", "memory", "mujoco", "time")})
+    _set_env_arrays(env, arrays)
     wrapper = env
     while isinstance(wrapper, gym.Wrapper):
         for k in _WRAPPER_STATE.get(type(wrapper).__name__, ()):
