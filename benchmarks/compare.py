@@ -19,9 +19,10 @@ task writing one JSON file, ``OUT/<task>/<method>-seed<S>.json`` (``OUT``: ``ben
 kept in the repository, so the report is remade from them), atomically, with the settings it
 ran with; finished runs are skipped, so the benchmark resumes (a run killed mid-way starts again,
 and so does a run whose settings have changed since, e.g. the defaults or the budget). An
-off-policy SB3 run (SAC, TD3, DDPG) saves a checkpoint every 20,000 env steps,
-``OUT/<task>/<method>-seed<S>/sb3-checkpoint.safetensors`` (safetensors and JSON, no pickle), and a
-killed run resumes from it exactly: the same records as a run that never stopped.
+off-policy SB3 run (SAC, TD3, DDPG; not on a point maze, see :func:`resumable`) saves a checkpoint
+every 20,000 env steps, ``OUT/<task>/<method>-seed<S>/sb3-checkpoint.safetensors`` (safetensors and
+JSON, no pickle), and a killed run resumes from it exactly (SB3 runs on CPU): the same records as a
+run that never stopped.
 The figures and the table come from the finished runs: per task, mean and 95% confidence
 interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
 steps of all their points from the step at which every run has its first point (after a warm
@@ -149,7 +150,8 @@ def sb3_model(algo: str, task: str, seed: int, settings: dict) -> object:
         dim = env.action_space.shape[0]
         kwargs["action_noise"] = NormalActionNoise(np.zeros(dim), settings["action_noise_sigma"] * np.ones(dim))
     arch = {"net_arch": settings["net_arch"], "activation_fn": {"elu": torch.nn.ELU}[settings["activation"]]}
-    return getattr(sb3, algo.upper())("MlpPolicy", env, policy_kwargs=arch, seed=seed, verbose=0, **kwargs)
+    return getattr(sb3, algo.upper())("MlpPolicy", env, policy_kwargs=arch, seed=seed, verbose=0, device="cpu",
+                                      **kwargs)
 
 
 Method = Callable[[str, int, Path, float], tuple[Curve, list[float], int]]
@@ -160,7 +162,6 @@ CHECKPOINT_STEPS = 20_000  # env steps between checkpoints (rounded up to whole 
 def sb3_method(algo: str, size: str = "medium") -> Method:
     def run(task: str, seed: int, folder: Path, scale: float) -> tuple[Curve, list[float], int]:
         from stable_baselines3.common.callbacks import BaseCallback
-        from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
         start = time.perf_counter()
         settings = sb3_settings(algo, task, scale, size)
@@ -188,12 +189,12 @@ def sb3_method(algo: str, size: str = "medium") -> Method:
                     curve.append((self.num_timesteps, float(np.mean(score(CURVE_EPISODES, first)))))
                 return True
 
-        if not isinstance(model, OffPolicyAlgorithm):
+        if not resumable(model):
             model.learn(total_timesteps=steps, callback=Curves())
             return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
-        # an off-policy run learns in chunks of whole rollouts, each ending in a checkpoint that a
-        # later run resumes from, step for step as if it had never stopped
-        checkpoint, key = folder / CHECKPOINT, {"task": task, "seed": seed, "settings": settings}
+        # learnt in chunks of whole rollouts, each ending in a checkpoint that a later run resumes
+        # from, step for step as if it had never stopped
+        checkpoint, key = folder / CHECKPOINT, checkpoint_key(task, seed, settings)
         earlier = 0.0
         saved = load_sb3_state(model, checkpoint, key) if checkpoint.exists() else None
         if saved is not None:
@@ -211,9 +212,31 @@ def sb3_method(algo: str, size: str = "medium") -> Method:
 
 
 # -- an SB3 off-policy run's checkpoint: safetensors arrays and JSON, never a pickle ------------------------
-_WRAPPER_STATE = {"Monitor": ("rewards", "needs_reset", "total_steps"), "TimeLimit": ("_elapsed_steps",)}
-_MODEL_ARRAYS = ("_last_obs", "_last_original_obs", "_last_episode_starts")
+#: the wrappers' state, with the type each value must have
+_WRAPPER_STATE = {"Monitor": {"rewards": lambda v: [float(r) for r in v], "needs_reset": bool, "total_steps": int},
+                  "TimeLimit": {"_elapsed_steps": int}}
 _MODEL_COUNTS = ("num_timesteps", "_episode_num", "_n_updates")
+
+
+def resumable(model: object) -> bool:
+    """Whether :func:`save_sb3_state` holds all of ``model``'s run: an off-policy algorithm on one
+    plain task env that holds no inner env (a point maze's Gymnasium-Robotics env keeps a
+    generator of its own), with no action noise or a stateless Gaussian one. (Its learning rate is
+    constant, so that each chunk's own progress count changes nothing.)"""
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    return (isinstance(model, OffPolicyAlgorithm) and model.n_envs == 1
+            and isinstance(model.action_noise, (type(None), NormalActionNoise))
+            and not any(isinstance(v, gym.Env) for v in vars(model.env.envs[0].unwrapped).values()))
+
+
+def checkpoint_key(task: str, seed: int, settings: dict) -> dict:
+    """What a checkpoint must match to be resumed: the run's task, seed, settings and SB3 version."""
+    import stable_baselines3
+
+    return json.loads(json.dumps({"task": task, "seed": seed, "settings": settings,
+                                  "sb3": stable_baselines3.__version__}))
 
 
 def _env_arrays(env: gym.Env) -> dict[str, np.ndarray]:
@@ -231,19 +254,33 @@ def _env_arrays(env: gym.Env) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _checked(name: str, value: np.ndarray, like: np.ndarray, dtype: bool = True) -> np.ndarray:
+    """A copy of ``value`` if it has ``like``'s shape (and dtype), else a ValueError naming both."""
+    if value.shape != like.shape or (dtype and value.dtype != like.dtype):
+        raise ValueError(f"{name}: {value.dtype}{list(value.shape)} in the checkpoint, {like.dtype}{list(like.shape)} "
+                         "in this run")
+    return value.copy()
+
+
 def _set_env_arrays(env: gym.Env, arrays: dict[str, np.ndarray]) -> None:
     """Put back the arrays of :func:`_env_arrays` (under the env's own names only)."""
     for key, current in _env_arrays(env).items():
         kind, _, name = key.partition(".")
-        value = arrays[key]
-        if kind == "env":
-            setattr(env.unwrapped, name, value.copy())
+        if kind == "env":  # with the dtype it had (Mountain Car's state is float64 after a reset, float32 after a step)
+            setattr(env.unwrapped, name, _checked(key, arrays[key], current, dtype=False))
         elif kind == "memory":
-            env.unwrapped._memory[name] = value.copy()
+            env.unwrapped._memory[name] = _checked(key, arrays[key], current, dtype=False)
         elif kind == "time":
-            env.unwrapped.data.time = float(value)
-        elif current.shape == value.shape:
-            current[...] = value  # the constraint rows (efc_*) that the last step sized are recomputed
+            env.unwrapped.data.time = float(arrays[key])
+        elif current.shape == arrays[key].shape:
+            current[...] = arrays[key]  # else constraint rows (efc_*) that the last step sized, recomputed by the next
+
+
+def _wrappers(env: gym.Env) -> list[gym.Wrapper]:
+    chain = []
+    while isinstance(env, gym.Wrapper):
+        chain, env = [*chain, env], env.env
+    return [w for w in chain if type(w).__name__ in _WRAPPER_STATE]
 
 
 def _torch_state(model: object) -> dict[str, torch.Tensor]:
@@ -260,31 +297,30 @@ def _torch_state(model: object) -> dict[str, torch.Tensor]:
 
 
 def save_sb3_state(model: object, path: Path, extra: dict) -> None:
-    """Everything an off-policy SB3 run's next step depends on, into one safetensors file: its
-    networks and optimizers, its replay buffer, its last observation, its env's simulator state,
-    wrappers and random generators, the global random generators (NumPy's samples the replay
-    buffer, torch's the actions), and ``extra`` (JSON) in the metadata."""
+    """Everything a :func:`resumable` SB3 run's next step depends on, into one safetensors file:
+    its networks and optimizers, its replay buffer's filled rows, its last observation, its env's
+    simulator state, wrappers and random generators, the global random generators (NumPy's samples
+    the replay buffer, torch's the actions), and ``extra`` (JSON) in the metadata."""
     import random
 
     from safetensors.numpy import save_file
 
-    env = model.env.envs[0]
-    buffer = {f"buffer.{k}": v for k, v in vars(model.replay_buffer).items() if isinstance(v, np.ndarray)}
+    env, buffer = model.env.envs[0], model.replay_buffer
+    filled = buffer.buffer_size if buffer.full else buffer.pos
     algo_name, keys, pos, has_gauss, cached = np.random.get_state()
     arrays = {**{f"torch.{k}": t.detach().cpu().numpy() for k, t in _torch_state(model).items()},
-              **buffer, **{f"model.{k}": getattr(model, k) for k in _MODEL_ARRAYS}, **_env_arrays(env),
+              **{f"buffer.{k}": v[:filled] for k, v in vars(buffer).items() if isinstance(v, np.ndarray)},
+              "model._last_obs": model._last_obs, "model._last_original_obs": model._last_original_obs,
+              "model._last_episode_starts": model._last_episode_starts, **_env_arrays(env),
               "rng.torch": torch.get_rng_state().numpy(), "rng.numpy": keys}
-    wrappers, wrapper = {}, env
-    while isinstance(wrapper, gym.Wrapper):
-        wrappers |= {f"{type(wrapper).__name__}.{k}": getattr(wrapper, k) for k in _WRAPPER_STATE.get(
-            type(wrapper).__name__, ())}
-        wrapper = wrapper.env
     state = {"extra": extra, "counts": {k: int(getattr(model, k)) for k in _MODEL_COUNTS},
-             "buffer": {"pos": int(model.replay_buffer.pos), "full": bool(model.replay_buffer.full)},
-             "wrappers": wrappers, "numpy": [algo_name, pos, has_gauss, cached], "python": random.getstate(),
+             "buffer": {"pos": int(buffer.pos), "full": bool(buffer.full)},
+             "wrappers": {type(w).__name__: {k: getattr(w, k) for k in _WRAPPER_STATE[type(w).__name__]}
+                          for w in _wrappers(env)},
+             "numpy": [algo_name, pos, has_gauss, cached], "python": random.getstate(),
              "env_rng": env.unwrapped.np_random.bit_generator.state,
              "action_rng": model.action_space.np_random.bit_generator.state}
-    atomic_write(path, lambda tmp: save_file({k: np.require(v, requirements='C') for k, v in arrays.items()}, tmp,
+    atomic_write(path, lambda tmp: save_file({k: np.require(v, requirements="C") for k, v in arrays.items()}, tmp,
                                              metadata={"state": json.dumps(state)}))
 
 
@@ -295,31 +331,46 @@ def _saved_state(path: Path) -> dict:
         return json.loads(file.metadata()["state"])
 
 
-def checkpoint_seconds(path: Path) -> float:
-    """The seconds a run had spent when it saved the checkpoint ``path`` (0 without one)."""
-    return _saved_state(path)["extra"]["seconds"] if path.exists() else 0.0
+def checkpoint_seconds(path: Path, key: dict) -> float:
+    """The seconds the run of ``key`` had spent when it saved the checkpoint ``path`` (0 without
+    one, or where it is another run's)."""
+    from safetensors import SafetensorError
+
+    try:
+        extra = _saved_state(path)["extra"]
+    except (OSError, SafetensorError, ValueError, KeyError, TypeError):  # none, or not one this run resumes from
+        return 0.0
+    return float(extra["seconds"]) if {k: extra.get(k) for k in key} == key else 0.0
 
 
 def load_sb3_state(model: object, path: Path, key: dict) -> dict | None:
     """Put the run that :func:`save_sb3_state` saved into ``model`` (built with the same settings)
-    and return its ``extra``; None (and ``model`` untouched) where ``key``, the run's task, seed
-    and settings, is not the checkpoint's: that run starts afresh."""
-    import random
-
+    and return its ``extra``; None (and ``model`` untouched) where ``key`` (:func:`checkpoint_key`)
+    is not the checkpoint's: that run starts afresh. A ValueError names a damaged checkpoint."""
+    from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
-    state = _saved_state(path)
-    if json.loads(json.dumps(key)) != {k: state["extra"].get(k) for k in key}:
-        print(f"{path}: the checkpoint of other settings; the run starts afresh", flush=True)
-        return None
-    arrays = load_file(str(path))
+    try:
+        state = _saved_state(path)
+        if key != {k: state["extra"].get(k) for k in key}:
+            print(f"{path}: the checkpoint of another run or settings; the run starts afresh", flush=True)
+            return None
+        _restore(model, load_file(str(path)), state)
+    except (OSError, SafetensorError, ValueError, KeyError, TypeError, RuntimeError) as error:
+        raise ValueError(f"{path}: a damaged checkpoint ({type(error).__name__}: {error}); remove it to start the "
+                         "run afresh") from None
+    return state["extra"]
+
+
+def _restore(model: object, arrays: dict[str, np.ndarray], state: dict) -> None:
+    import random
+
     model.env.reset()  # the wrappers' first reset; the state below then replaces the env's
     names, variables = model._get_torch_save_params()
     tensors = {k.removeprefix("torch."): torch.from_numpy(v) for k, v in arrays.items() if k.startswith("torch.")}
     for name in names:
         owner = attrgetter(name)(model)
-        prefix = f"{name}/"
-        mine = {k.removeprefix(prefix): t for k, t in tensors.items() if k.startswith(prefix)}
+        mine = {k.removeprefix(f"{name}/"): t for k, t in tensors.items() if k.startswith(f"{name}/")}
         if isinstance(owner, torch.optim.Optimizer):
             moments: dict[int, dict] = {}
             for k, t in mine.items():
@@ -331,29 +382,33 @@ def load_sb3_state(model: object, path: Path, key: dict) -> dict | None:
     with torch.no_grad():
         for name in variables or ():
             attrgetter(name)(model).copy_(tensors[name])
-    for name, value in list(vars(model.replay_buffer).items()):
-        if isinstance(value, np.ndarray):
-            setattr(model.replay_buffer, name, arrays[f"buffer.{name}"])
-    for name in _MODEL_ARRAYS:
-        setattr(model, name, arrays[f"model.{name}"])
-    model.replay_buffer.pos, model.replay_buffer.full = int(state["buffer"]["pos"]), bool(state["buffer"]["full"])
+    buffer = model.replay_buffer
+    buffer.pos, buffer.full = int(state["buffer"]["pos"]), bool(state["buffer"]["full"])
+    if not 0 <= buffer.pos < buffer.buffer_size:
+        raise ValueError(f"a replay buffer position {buffer.pos} outside [0, {buffer.buffer_size})")
+    filled = buffer.buffer_size if buffer.full else buffer.pos
+    for name, current in vars(buffer).items():
+        if isinstance(current, np.ndarray):
+            current[:filled] = _checked(f"buffer.{name}", arrays[f"buffer.{name}"], current[:filled])
+    obs = (model.n_envs, *model.observation_space.shape)
+    for name, like in (("_last_obs", obs), ("_last_original_obs", obs), ("_last_episode_starts", (model.n_envs,))):
+        value = arrays[f"model.{name}"]
+        setattr(model, name, _checked(f"model.{name}", value, np.empty(like, value.dtype)))
     for name in _MODEL_COUNTS:
         setattr(model, name, int(state["counts"][name]))
     env = model.env.envs[0]
     _set_env_arrays(env, arrays)
-    wrapper = env
-    while isinstance(wrapper, gym.Wrapper):
-        for k in _WRAPPER_STATE.get(type(wrapper).__name__, ()):
-            setattr(wrapper, k, state["wrappers"][f"{type(wrapper).__name__}.{k}"])
-        wrapper = wrapper.env
+    for wrapper in _wrappers(env):
+        kind = type(wrapper).__name__
+        for name, cast in _WRAPPER_STATE[kind].items():
+            setattr(wrapper, name, cast(state["wrappers"][kind][name]))
     env.unwrapped.np_random.bit_generator.state = state["env_rng"]
     model.action_space.np_random.bit_generator.state = state["action_rng"]
     torch.set_rng_state(torch.from_numpy(arrays["rng.torch"]))
     algo_name, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((algo_name, arrays["rng.numpy"], pos, has_gauss, cached))
+    np.random.set_state((algo_name, arrays["rng.numpy"], int(pos), int(has_gauss), float(cached)))
     version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    return state["extra"]
+    random.setstate((int(version), tuple(int(x) for x in internal), gauss if gauss is None else float(gauss)))
 
 
 SB3 = ("ppo", "sac", "td3", "ddpg")
@@ -392,7 +447,8 @@ def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
     """One run into the JSON file ``path`` (a Ray task)."""
     torch.set_num_threads(1)
     start, folder = time.perf_counter(), Path(path).with_suffix("")
-    earlier = checkpoint_seconds(folder / CHECKPOINT)
+    earlier = (checkpoint_seconds(folder / CHECKPOINT, checkpoint_key(task, seed, method_settings(task, name, scale)))
+               if name.partition("@")[0] in SB3 else 0.0)
     curve, final, used = method(name)(task, seed, folder, scale)
     record = {"task": task, "method": name, "seed": seed, "scale": scale, "curve": curve, "final_returns": final,
               "env_steps": used, "seconds": earlier + time.perf_counter() - start,

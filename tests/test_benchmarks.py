@@ -199,15 +199,26 @@ def test_an_off_policy_run_stopped_after_a_checkpoint_resumes_as_if_it_had_never
     assert straight[1] == [total]
 
 
-def test_a_checkpoint_of_other_settings_is_left_and_the_run_starts_afresh(compare, tmp_path, monkeypatch):
+def test_a_checkpoint_of_another_run_is_left_a_damaged_one_named_and_a_maze_run_not_checkpointed(compare, tmp_path,
+                                                                                                  monkeypatch):
     pytest.importorskip("stable_baselines3")
+    import latent_envs
+
     monkeypatch.setattr(compare, "budget", lambda task, scale=1.0: 64)
-    model = compare.sb3_model("sac", TASK, 0, compare.sb3_settings("sac", TASK))
+    settings = compare.sb3_settings("sac", TASK)
+    model = compare.sb3_model("sac", TASK, 0, settings)
     model.learn(total_timesteps=64)
-    path = tmp_path / compare.CHECKPOINT
-    key = {"task": TASK, "seed": 0, "settings": compare.sb3_settings("sac", TASK)}
+    path, key = tmp_path / compare.CHECKPOINT, compare.checkpoint_key(TASK, 0, settings)
     compare.save_sb3_state(model, path, {**key, "curve": [], "seconds": 1.5})
-    assert compare.checkpoint_seconds(path) == 1.5
-    fresh = compare.sb3_model("sac", TASK, 0, compare.sb3_settings("sac", TASK))
-    assert compare.load_sb3_state(fresh, path, {**key, "seed": 1}) is None and fresh.num_timesteps == 0
+    other = compare.checkpoint_key(TASK, 1, settings)
+    assert compare.checkpoint_seconds(path, key) == 1.5 and compare.checkpoint_seconds(path, other) == 0.0
+    fresh = compare.sb3_model("sac", TASK, 0, settings)
+    assert compare.load_sb3_state(fresh, path, other) is None and fresh.num_timesteps == 0
     assert compare.load_sb3_state(fresh, path, key)["seconds"] == 1.5 and fresh.num_timesteps == 64
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="a damaged checkpoint.*remove it to start the run afresh"):
+        compare.load_sb3_state(compare.sb3_model("sac", TASK, 0, settings), path, key)
+    assert compare.checkpoint_seconds(path, key) == 0.0
+    maze = latent_envs.load_family("pointmaze").task_ids[0]
+    assert compare.resumable(model) and not compare.resumable(
+        compare.sb3_model("sac", maze, 0, compare.sb3_settings("sac", maze)))
