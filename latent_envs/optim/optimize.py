@@ -150,9 +150,9 @@ def optimize(
             selection; the curve's and the final evaluation's episodes are not counted). A batch of
             episodes runs only if it fits in the worst case, every episode running the whole time
             limit (a first look its ``warm_steps``), so the search never exceeds it; the warm start
-            takes at most half of it. The
-            search then stops where it is, with the solution it holds (see :class:`OptimizeResult`
-            ``stopped``). Default: none, the settings' generations bound the search.
+            takes at most half of it. The search then stops where it is, with the solution it holds
+            (see :class:`OptimizeResult` ``stopped``). Default: none, the settings' generations bound
+            the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
             ``reward_threshold`` (needs one, and ``curve_episodes``).
         refine: ``"weights"``: once the latent search ends, go on in the decoded policy's weights
