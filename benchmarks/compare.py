@@ -22,7 +22,7 @@ and so does a run whose settings have changed since, e.g. the defaults or the bu
 off-policy SB3 run (SAC, TD3, DDPG; not on a point maze, see :func:`resumable`) saves a checkpoint
 every 20,000 env steps, ``OUT/<task>/<method>-seed<S>/sb3-checkpoint.safetensors`` (safetensors and
 JSON, no pickle), and a killed run resumes from it exactly (SB3 runs on CPU): the same records as a
-run that never stopped.
+run that never stopped. The run locks its folder meanwhile: a second process on the same run is refused.
 The figures and the table come from the finished runs: per task, mean and 95% confidence
 interval over seeds (stratified bootstrap of ``rliable``) of the curves, interpolated on the env
 steps of all their points from the step at which every run has its first point (after a warm
@@ -52,7 +52,7 @@ import numpy as np
 import torch
 
 import latent_envs
-from latent_envs._io import atomic_write
+from latent_envs._io import LOCK_NAME, atomic_write, run_lock
 from latent_envs.distributed import connect, parse_seeds
 from latent_envs.optim import PAPER_SETTINGS, PGPE, search_settings
 from latent_envs.optim.optimize import EVAL_SEED, optimize
@@ -193,20 +193,21 @@ def sb3_method(algo: str, size: str = "medium") -> Method:
             model.learn(total_timesteps=steps, callback=Curves())
             return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
         # learnt in chunks of whole rollouts, each ending in a checkpoint that a later run resumes
-        # from, step for step as if it had never stopped
+        # from, step for step as if it had never stopped; the run's folder locked meanwhile
         checkpoint, key = folder / CHECKPOINT, checkpoint_key(task, seed, settings)
-        earlier = 0.0
-        saved = load_sb3_state(model, checkpoint, key) if checkpoint.exists() else None
-        if saved is not None:
-            curve, earlier = [tuple(point) for point in saved["curve"]], saved["seconds"]
-        rollout = model.train_freq.frequency * model.n_envs
-        chunk = -(-CHECKPOINT_STEPS // rollout) * rollout
-        while model.num_timesteps < steps:
-            model.learn(total_timesteps=min(chunk, steps - model.num_timesteps), callback=Curves(),
-                        reset_num_timesteps=False)
-            save_sb3_state(model, checkpoint, {**key, "curve": curve,
-                                               "seconds": earlier + time.perf_counter() - start})
-        return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
+        with run_lock(folder):
+            earlier = 0.0
+            saved = load_sb3_state(model, checkpoint, key) if checkpoint.exists() else None
+            if saved is not None:
+                curve, earlier = [tuple(point) for point in saved["curve"]], saved["seconds"]
+            rollout = model.train_freq.frequency * model.n_envs
+            chunk = -(-CHECKPOINT_STEPS // rollout) * rollout
+            while model.num_timesteps < steps:
+                model.learn(total_timesteps=min(chunk, steps - model.num_timesteps), callback=Curves(),
+                            reset_num_timesteps=False)
+                save_sb3_state(model, checkpoint, {**key, "curve": curve,
+                                                   "seconds": earlier + time.perf_counter() - start})
+            return curve, score(FINAL_EPISODES, EVAL_SEED), int(model.num_timesteps)
 
     return run
 
@@ -456,6 +457,7 @@ def run_one(task: str, name: str, seed: int, path: str, scale: float) -> str:
     atomic_write(Path(path), lambda tmp: Path(tmp).write_text(json.dumps(record)))
     if (folder / CHECKPOINT).exists():
         (folder / CHECKPOINT).unlink()
+        (folder / LOCK_NAME).unlink(missing_ok=True)
         if not any(folder.iterdir()):
             folder.rmdir()
     return path

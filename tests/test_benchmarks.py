@@ -222,3 +222,13 @@ def test_a_checkpoint_of_another_run_is_left_a_damaged_one_named_and_a_maze_run_
     maze = latent_envs.load_family("pointmaze").task_ids[0]
     assert compare.resumable(model) and not compare.resumable(
         compare.sb3_model("sac", maze, 0, compare.sb3_settings("sac", maze)))
+
+
+def test_an_off_policy_run_whose_folder_another_process_holds_is_refused(compare, tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    from latent_envs._io import run_lock
+
+    monkeypatch.setattr(compare, "budget", lambda task, scale=1.0: 64)
+    with run_lock(tmp_path), pytest.raises(ValueError, match="in use by another latent-envs process"):
+        compare.sb3_method("sac")(TASK, 0, tmp_path, 1.0)
+    assert not (tmp_path / compare.CHECKPOINT).exists()
