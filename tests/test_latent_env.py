@@ -151,6 +151,8 @@ def test_load_decoder_errors_name_the_problem(tmp_path):
         load_decoder("nope")
     with pytest.raises(FileNotFoundError):
         load_decoder(tmp_path / "missing")
+    with pytest.raises(TypeError, match="a bundled name, a path or a Decoder, not NoneType.*mountaincar-medium-2d"):
+        load_decoder(None)
 
 
 def test_every_bundled_decoder_loads_with_its_measured_recovery():

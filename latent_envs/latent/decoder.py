@@ -247,6 +247,9 @@ def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is."""
     if isinstance(decoder, Decoder):
         return decoder
+    if not isinstance(decoder, (str, os.PathLike)):
+        raise TypeError(f"decoder must be a bundled name, a path or a Decoder, not {type(decoder).__name__} "
+                        f"({decoder!r}); bundled: {', '.join(list_pretrained())}")
     if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
         bundled = resources.files(BUNDLE).joinpath(decoder)
         if not bundled.joinpath(CARD).is_file():
