@@ -23,9 +23,11 @@ Past the decoder: with ``refine="weights"`` the search continues from the latent
 decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
 family's paper settings (its ``pgpe`` entry: population, learning rates) but the initial spread
 ``refine_std`` (0.05: the paper's 0.3-0.6 is made for a random start, and around a decoded policy
-its samples lose the behaviour) and a centre rate shrunk by the same factor (Adam moves every
+its samples lose the behaviour) and a centre rate scaled by the same factor (Adam moves every
 weight by about its rate each generation, so the paper's rate would step several spreads away
-from the decoded policy at once), each candidate scored on the latent env's episodes per code. The
+from the decoded policy at once), each candidate scored on the latent env's episodes per code.
+Where the decoder holds none of the behaviour (the HalfCheetah flips), the paper's spread makes
+the refinement Parameter PGPE itself, from the decoded policy instead of a random one. The
 refined weights are then scored against the decoded ones on ``warm_episodes`` episodes (the same
 seeds for both), and the better is the solution, so the refinement never returns a policy that
 scored below its start.
