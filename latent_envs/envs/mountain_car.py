@@ -37,10 +37,12 @@ def dynamics(position: np.ndarray, velocity: np.ndarray, action: np.ndarray) -> 
     clipped = (action < -1.0) | (action > 1.0)
     slope = np.cos((3 * position).astype(np.float64)) * 0.0025
     # Gymnasium computes an in-range push in float32 and a clipped one (a Python float) in float64.
-    push = np.where(clipped, np.where(action > 0, POWER, -POWER) - slope,
-                    (action * np.float32(POWER) - slope.astype(np.float32)).astype(np.float64))
-    velocity = np.clip(velocity + push.astype(velocity.dtype), -MAX_SPEED, MAX_SPEED)
-    position = np.clip(position + velocity, MIN_POSITION, MAX_POSITION)
+    push = (action * np.float32(POWER) - slope.astype(np.float32)).astype(np.float64)
+    if clipped.any():  # never for the policies' tanh actions
+        push = np.where(clipped, np.where(action > 0, POWER, -POWER) - slope, push)
+    # np.clip's bounds, as two ufuncs (np.clip's wrapper costs more than the arithmetic on a few cars)
+    velocity = np.minimum(np.maximum(velocity + push.astype(velocity.dtype), -MAX_SPEED), MAX_SPEED)
+    position = np.minimum(np.maximum(position + velocity, MIN_POSITION), MAX_POSITION)
     velocity = np.where((position == MIN_POSITION) & (velocity < 0), 0, velocity)
     return position.astype(np.float32), velocity.astype(np.float32)
 
@@ -155,8 +157,11 @@ class MountainCarSimulator(Simulator):
 
     def observe(self, slots: Slots) -> np.ndarray:
         fresh = self._fresh[slots]
-        position = np.where(fresh, self._start[slots], self._position[slots])
-        return np.stack([position, np.where(fresh, 0.0, self._velocity[slots])], axis=1).astype(np.float32)
+        obs = np.empty((fresh.size, 2), dtype=np.float32)
+        obs[:, 0], obs[:, 1] = self._position[slots], self._velocity[slots]
+        if fresh.any():
+            obs[fresh] = np.stack([self._start[slots][fresh], np.zeros(fresh.sum())], axis=1)
+        return obs
 
     def step(self, slots: Slots, actions: np.ndarray) -> Features:
         action = np.asarray(actions, dtype=np.float32).reshape(-1)

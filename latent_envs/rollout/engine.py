@@ -313,29 +313,30 @@ def _run(
     pos = active  # row of each active (sorted) slot in `layers`
     # observations go to the device once per step, from pinned memory when it is a GPU
     obs = torch.zeros((capacity, family.observation_dim), pin_memory=device.type == "cuda").numpy()
+    states = torch.from_numpy(obs).unsqueeze(1)  # the forward's (n, 1, S) view of obs
     with torch.inference_mode():
         while active.size:
             if queued == total and active.size <= len(obs) // 2:
                 pos = np.arange(active.size)
                 layers = family.layers(params[torch.from_numpy(active).to(device)])
                 obs = obs[: active.size]
+                states = states[: active.size]
             # A full batch is indexed by a slice: views instead of gathers and scatters.
             sel: np.ndarray | slice = slice(None) if active.size == capacity else active
             row: np.ndarray | slice = slice(None) if pos is active and active.size == capacity else pos
             obs[row] = sim.observe(sel)
             if on_observe is not None:
                 on_observe(obs[row].copy())
-            x = torch.from_numpy(obs).to(device, non_blocking=True).unsqueeze(1)
-            actions = family.forward(layers, x)[:, 0].cpu().numpy()
-            finite = np.isfinite(obs[row]).all(axis=1) & np.isfinite(actions[row]).all(axis=1)
-            if not finite.all():
+            actions = family.forward(layers, states.to(device, non_blocking=True)).cpu().numpy()[:, 0]
+            if not (np.isfinite(obs[row]).all() and np.isfinite(actions[row]).all()):
+                finite = np.isfinite(obs[row]).all(axis=1) & np.isfinite(actions[row]).all(axis=1)
                 bad = np.unique(episode_of[active[~finite]] // episodes)
                 raise ValueError(
                     f"policy rows {bad.tolist()} produce non-finite observations or actions at step "
                     f"{int(steps[active[~finite]].max()) + 1}: their weights overflow float32")
             features = sim.step(sel, actions[row])
             live = running[sel]
-            done = np.zeros_like(live)
+            done = np.zeros(live.shape, dtype=bool)
             for g, end in enumerate(ends):
                 if end is not None:
                     done[:, g] = features[end] & live[:, g]

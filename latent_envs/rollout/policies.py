@@ -113,12 +113,12 @@ class MLPPolicyFamily:
 
     # -- forward ------------------------------------------------------------------------------
     def layers(self, params: torch.Tensor) -> Layers:
-        """Split ``(N, P)`` parameters into per-layer ``(W (N, in, out), b (N, out))`` views."""
+        """Split ``(N, P)`` parameters into per-layer ``(W (N, in, out), b (N, 1, out))`` views."""
         n, offset, out = params.shape[0], 0, []
         for i, o in self.layer_shapes:
             w = params[:, offset : offset + i * o].reshape(n, i, o)
             offset += i * o
-            out.append((w, params[:, offset : offset + o]))
+            out.append((w, params[:, offset : offset + o].unsqueeze(1)))
             offset += o
         return out
 
@@ -215,16 +215,16 @@ def _propagate(layers: Layers, x: torch.Tensor, saved: list[torch.Tensor] | None
     if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] <= 4:
         # One low-dimensional state per policy (a Mountain Car rollout): S broadcast
         # multiply-adds beat a bmm of tiny matrices.
-        z = b.unsqueeze(1)
-        for s in range(x.shape[2]):
-            z = torch.addcmul(z, x[:, :, s : s + 1], w[:, s : s + 1])
+        z, ones = b, [1] * x.shape[2]  # split_with_sizes: all S views in one call
+        for x_s, w_s in zip(x.split_with_sizes(ones, 2), w.split_with_sizes(ones, 1), strict=True):
+            z = torch.addcmul(z, x_s, w_s)
     else:
-        z = torch.baddbmm(b.unsqueeze(1), x.expand(w.shape[0], *x.shape[-2:]), w)
+        z = torch.baddbmm(b, x.expand(w.shape[0], *x.shape[-2:]), w)
     for w, b in rest:
         h, slope = _elu_(z, slope=saved is not None)
         if saved is not None:
             saved += (slope, h)
-        z = torch.baddbmm(b.unsqueeze(1), h, w)
+        z = torch.baddbmm(b, h, w)
     return z.tanh_()
 
 
@@ -264,7 +264,7 @@ class _MLPActions(torch.autograd.Function):
         dz = torch.addcmul(grad_actions, grad_actions, actions.square(), value=-1)
         for i, ((w, _), (dw, db)) in reversed(list(enumerate(zip(layers, ctx.family.layers(grad), strict=True)))):
             dw.copy_(torch.matmul(inputs[i].mT, dz))
-            db.copy_(dz.sum(-2))
+            db.copy_(dz.sum(-2, keepdim=True))
             if i:
                 dz = torch.matmul(dz, w.mT).mul_(slopes[i - 1])
         dx = torch.matmul(dz, layers[0][0].mT).sum_to_size(x.shape) if ctx.needs_input_grad[2] else None
