@@ -17,11 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-COMMANDS = {"default search": [], "--settings paper": ["--settings", "paper"]}
-
-
-def folder(out: Path, name: str) -> Path:
-    return out / name.strip("-").replace(" ", "-")
+COMMANDS = {"default": [], "paper": ["--settings", "paper"]}  # each run's folder under --out, its arguments
 
 
 def timed(argv: list[str]) -> float:
@@ -43,12 +39,12 @@ def main() -> None:
     for _ in range(args.rounds):
         imports.append(timed([sys.executable, "-c", "import latent_envs.cli, cma"]))
         for name, extra in COMMANDS.items():
-            times[name].append(timed([*cli, *extra, "--out", str(folder(args.out, name))]))
+            times[name].append(timed([*cli, *extra, "--out", str(args.out / name)]))
 
     print("| command | wall time per round (s) | env steps | return over 100 episodes |")
     print("|---|---|---:|---|")
     for name, extra in COMMANDS.items():
-        summary = json.loads((folder(args.out, name) / "summary.json").read_text())
+        summary = json.loads((args.out / name / "summary.json").read_text())
         walls = ", ".join(f"{t:.1f}" for t in times[name])
         command = " ".join(["latent-envs optimize", *extra])
         print(f"| `{command}` | {walls} | {summary['env_steps']:,} | "
