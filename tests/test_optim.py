@@ -225,6 +225,22 @@ def test_the_curve_is_written_every_generation(tmp_path, monkeypatch):
     assert seen == [0, 1, 2]  # before each generation's update: the rows of the earlier generations
 
 
+def test_the_curve_scores_its_solutions_in_batches_on_the_episodes_of_each_rows_seeds(tmp_path, monkeypatch):
+    import latent_envs.optim.optimize as module
+
+    settings = RESTARTING.replace(restarts=0, refine="weights", refine_generations=3)
+    runs = []
+    for batch in (1, 3):  # 8 rows: scored one by one, or in batches of 3, 3 and the last 2 after the search
+        monkeypatch.setattr(module, "CURVE_BATCH", batch)
+        runs.append(optimize("latent_envs/LatentReacherSpeed-v0", seed=1, out=tmp_path / str(batch),
+                             final_episodes=1, curve_episodes=2, settings=settings))
+    one_by_one, batched = ([row["solution_return"] for row in run.curve] for run in runs)
+    assert len(batched) == 8 and not np.isnan(batched).any() and batched == one_by_one
+    env = gym.make_vec("latent_envs/LatentReacherSpeed-v0", num_envs=2).unwrapped  # the last row: the solution
+    last = env.evaluate_params(runs[1].params[None], np.array([EVAL_SEED + 1 + 7 * 2]), 2)
+    assert batched[-1] == last.returns["ReacherSpeed-v0"].mean()
+
+
 def test_a_folder_holding_another_run_is_refused_unless_overwrite(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["optimize", "--generations", "1", "--final-episodes", "1", "--quiet", "--out", str(out)]

@@ -6,7 +6,10 @@ algorithms and writes, into ``out``:
 
 - ``curve.csv`` / ``curve.png``: per generation, the environment steps used so far, the best
   and mean return of the generation's evaluations, and the current solution's return on
-  ``curve_episodes`` fresh episodes (evaluation steps are not counted as used);
+  ``curve_episodes`` fresh episodes (evaluation steps are not counted as used). The solutions
+  of :data:`CURVE_BATCH` generations are scored together, in one batched rollout (the same
+  episodes as one by one, at a fraction of the wall time), so the latest rows' solution return
+  is NaN until their batch is scored (with ``until_solved``, every generation is scored at once);
 - ``solution.npz``: the solution's latent code, its action in the env's action space and the
   policy weights (decoded, or refined past the decoder with ``refine="weights"``);
   ``summary.json``: the run and its final ``final_episodes``-episode return;
@@ -63,6 +66,8 @@ QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 MAX_EPISODES = 1_000_000
 #: evaluation episodes start from seeds at and above this; the latent envs draw training seeds below it
 EVAL_SEED = 2**31
+#: generations whose curve evaluations share one batched rollout (one with ``until_solved``)
+CURVE_BATCH = 8
 
 
 @dataclass
@@ -208,28 +213,42 @@ def optimize(
     ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes)
     curve: list[dict[str, float]] = []
     trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
+    unscored: list[tuple[np.ndarray, bool]] = []  # the solutions of the curve's latest rows, to score
+    every = 1 if until_solved else CURVE_BATCH
+    shown: dict[str, str] = {}  # the progress bar's latest scored solution return
 
-    def score(solution: np.ndarray, episodes: int, seed_: int, weights: bool = False) -> np.ndarray:
-        """The returns of a latent action, or with ``weights`` of policy weights, from ``seed_`` on."""
-        if weights:
-            return envs.evaluate_params(solution[None], np.array([seed_]), episodes).returns[task_id][0]
-        return envs.evaluate_codes(envs.latent_code(solution)[None], np.array([seed_]), episodes).returns[task_id][0]
+    def score_curve() -> None:
+        """Score the solutions of the curve's unscored rows on ``curve_episodes`` episodes each, row
+        ``g``'s from seed ``EVAL_SEED + final_episodes + g * curve_episodes`` on (after the final
+        evaluation's), all in one batched rollout."""
+        if not unscored:
+            return
+        rows = curve[len(curve) - len(unscored):]
+        params = np.stack([solution if weights else dec.decode(envs.latent_code(solution)[None], device)[0]
+                           for solution, weights in unscored])
+        first = EVAL_SEED + final_episodes + (len(curve) - len(unscored)) * curve_episodes
+        seeds = first + np.arange(len(unscored) * curve_episodes)
+        returns = envs.evaluate_params(np.repeat(params, curve_episodes, axis=0), seeds, 1).returns[task_id]
+        for row, value in zip(rows, returns[:, 0].reshape(len(unscored), curve_episodes).mean(axis=1), strict=True):
+            row["solution_return"] = float(value)
+        unscored.clear()
+        shown["solution"] = f"{rows[-1]['solution_return']:.2f}"
 
     def record(rewards: np.ndarray, steps: int, solution: np.ndarray, restart: int | None = None,
                weights: bool = False) -> None:
         used = ledger.spend(steps)
         if restart is not None:
             trail[restart:] = [(solution, float(np.mean(rewards)))]
-        g = len(curve)
-        first = EVAL_SEED + final_episodes + g * curve_episodes  # after the final evaluation's seeds
-        current = float(score(solution, curve_episodes, first, weights).mean()) if curve_episodes else float("nan")
-        curve.append({"generation": g + (0 if warm_start else 1), "env_steps": used, "best": float(np.max(rewards)),
-                      "mean": float(np.mean(rewards)), "solution_return": current})
+        curve.append({"generation": len(curve) + (0 if warm_start else 1), "env_steps": used,
+                      "best": float(np.max(rewards)), "mean": float(np.mean(rewards)), "solution_return": math.nan})
+        if curve_episodes:
+            unscored.append((np.array(solution), weights))  # a copy: the search may update it in place
+        if len(unscored) >= every:
+            score_curve()
         _write_curve(out / "curve.csv", curve)
         bar.update()
-        bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", solution=f"{current:.2f}",
-                        steps=used)
-        if until_solved and current >= threshold:
+        bar.set_postfix(best=f"{np.max(rewards):.2f}", mean=f"{np.mean(rewards):.2f}", **shown, steps=used)
+        if until_solved and curve[-1]["solution_return"] >= threshold:
             raise _Stopped("solved", solution)
 
     with run_lock(out):
@@ -263,12 +282,14 @@ def optimize(
                          + settings.selection_episodes)
                 params, stopped = _refine(envs, settings, refiner, first, functools.partial(record, weights=True),
                                           dec.decode(code, device), ledger)
-        except _Stopped as stop:  # the refinement reached the threshold
+        except _Stopped as stop:  # the refinement reached the threshold (every row is scored by then)
             stopped, params = stop.reason, stop.solution
+        else:
+            score_curve()
         finally:
             bar.close()
         params = dec.decode(code, device) if params is None else params
-        final = score(params, final_episodes, EVAL_SEED, weights=True)
+        final = envs.evaluate_params(params[None], np.array([EVAL_SEED]), final_episodes).returns[task_id][0]
         result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed, code, action,
                                 final, ledger.used, curve, out, settings, budget, stopped, params)
         _save(result, time.perf_counter() - start, task_id, threshold)
