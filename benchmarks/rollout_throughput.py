@@ -15,7 +15,8 @@ For each family, on the same random Medium policies (seed 0) and the family's fi
   physics the engine runs, without the policy, the resets and the features.
 For reference, the env-only loop of Gymnasium's own scalar ``MountainCarContinuous-v0``; the
 Mountain Car engine at other chunk sizes (episodes simulated at once: at 512 the chunk's
-weights fit in the two cores' L2 caches, at 4,096, the default, they do not); and the wall
+weights fit in the two cores' L2 caches, at 4,096, the default, they do not); its time per step
+for 8 episodes at once (a search's generation: the per-step fixed cost); and the wall
 time of evaluating 10,000 Medium Mountain Car policies on all four tasks (with Mountain Car
 among ``--families``).
 """
@@ -156,6 +157,11 @@ def main() -> None:
         + ", ".join(f"{c:,}: {r / 1e6:.2f}M" for c, r in rates.items())
         + " env-steps/s"
     )
+    few = policies[:8]  # what one generation of a search runs: the engine's fixed cost per step
+    start = time.perf_counter()
+    lengths = latent_envs.evaluate(latent_envs.list_tasks("mountaincar")[0], few, progress=False).lengths
+    per_step = (time.perf_counter() - start) / max(int(v.max()) for v in lengths.values())
+    print(f"Mountain Car engine, {len(few)} episodes at once: {per_step * 1e3:.2f} ms per step")
     start = time.perf_counter()
     latent_envs.evaluate(latent_envs.list_tasks("mountaincar"), policies, progress=False)
     print(f"10,000 Medium Mountain Car policies on all four tasks: {time.perf_counter() - start:.1f} s")
