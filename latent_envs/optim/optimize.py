@@ -213,7 +213,7 @@ def optimize(
     ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes)
     curve: list[dict[str, float]] = []
     trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
-    unscored: list[tuple[np.ndarray, bool]] = []  # the solutions of the curve's latest rows, to score
+    unscored: list[np.ndarray] = []  # the policy weights of the curve's latest rows' solutions, to score
     every = 1 if until_solved else CURVE_BATCH
     shown: dict[str, str] = {}  # the progress bar's latest scored solution return
 
@@ -224,11 +224,9 @@ def optimize(
         if not unscored:
             return
         rows = curve[len(curve) - len(unscored):]
-        params = np.stack([solution if weights else dec.decode(envs.latent_code(solution)[None], device)[0]
-                           for solution, weights in unscored])
         first = EVAL_SEED + final_episodes + (len(curve) - len(unscored)) * curve_episodes
         seeds = first + np.arange(len(unscored) * curve_episodes)
-        returns = envs.evaluate_params(np.repeat(params, curve_episodes, axis=0), seeds, 1).returns[task_id]
+        returns = envs.evaluate_params(np.repeat(unscored, curve_episodes, axis=0), seeds, 1).returns[task_id]
         for row, value in zip(rows, returns[:, 0].reshape(len(unscored), curve_episodes).mean(axis=1), strict=True):
             row["solution_return"] = float(value)
         unscored.clear()
@@ -241,8 +239,8 @@ def optimize(
             trail[restart:] = [(solution, float(np.mean(rewards)))]
         curve.append({"generation": len(curve) + (0 if warm_start else 1), "env_steps": used,
                       "best": float(np.max(rewards)), "mean": float(np.mean(rewards)), "solution_return": math.nan})
-        if curve_episodes:
-            unscored.append((np.array(solution), weights))  # a copy: the search may update it in place
+        if curve_episodes:  # weights copied: the search may update them in place
+            unscored.append(np.array(solution) if weights else dec.decode(envs.latent_code(solution)[None], device)[0])
         if len(unscored) >= every:
             score_curve()
         _write_curve(out / "curve.csv", curve)
