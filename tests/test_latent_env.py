@@ -212,3 +212,36 @@ def test_the_batched_engine_and_a_loop_over_a_given_env_score_a_code_alike(task_
         (_, r1, _, _, i1), (_, r2, _, _, i2) = batched.step(action), looped.step(action)
         assert r1 == r2 and i1["task_returns"] == i2["task_returns"]
         np.testing.assert_array_equal(i1["episode_lengths"], i2["episode_lengths"])
+
+
+
+@pytest.mark.parametrize("task_id, cut", [("latent_envs/MountainCarSpeed-v0", 40),
+                                          ("latent_envs/HopperStandstill-v0", 5)])
+def test_max_steps_cuts_a_steps_episodes_alike_in_every_form(task_id, cut):
+    """The engine (an id), a loop over a given env, ``gym.make`` and the vector form cut each
+    episode at ``max_steps``: the same returns, the lengths those of the whole episodes capped."""
+    latent_id = latent_envs.find_task(task_id).latent_env_id
+    decoder = gym.spec(latent_id).kwargs["decoder"]
+    forms = [LatentActionEnv(task_id, decoder, episodes=3),
+             LatentActionEnv(task_id, decoder, episodes=3, max_steps=cut),
+             LatentActionEnv(gym.make(task_id), decoder, episodes=3, max_steps=cut),
+             gym.make(latent_id, episodes=3, max_steps=cut)]
+    vector = gym.make_vec(latent_id, num_envs=2, episodes=3, max_steps=cut)
+    assert [env.unwrapped.max_steps for env in (*forms, vector)] == [None, cut, cut, cut, cut]
+    action = np.linspace(-0.5, 0.5, forms[0].action_space.shape[0], dtype=np.float32)
+    infos, rewards = [], []
+    for env in forms:
+        env.reset(seed=4)
+        _, reward, _, _, info = env.step(action)
+        infos.append(info)
+        rewards.append(reward)
+    vector.reset(seed=4)
+    _, batch, _, _, vinfo = vector.step(np.stack([action, -action]))
+    whole = infos[0]["episode_lengths"]
+    assert whole.max() > cut and rewards[1] != rewards[0]
+    for info in (*infos[1:], {k: vinfo["final_info"][k][0] for k in ("episode_lengths", "episode_returns")}):
+        np.testing.assert_array_equal(info["episode_lengths"], np.minimum(whole, cut))
+        np.testing.assert_allclose(info["episode_returns"], infos[1]["episode_returns"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([*rewards[2:], batch[0]], rewards[1], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="max_steps must be a positive integer, got 0"):
+        LatentActionEnv(task_id, decoder, max_steps=0)

@@ -354,6 +354,7 @@ def test_every_latent_task_has_default_and_paper_settings():
     ({"std_init": 0.0}, "std_init must be a finite number > 0"),
     ({"warm_start": 2, "warm_top": 3}, r"warm_top \(3\) cannot exceed warm_start \(2\)"),
     ({"warm_start": 4, "warm_steps": 0}, "warm_steps must be an integer from 1 to"),
+    ({"search_steps": 0}, "search_steps must be an integer from 1 to"),
     ({"algo": "sac", "warm_start": 4}, "a warm start needs a search with a starting point"),
 ])
 def test_bad_search_settings_are_refused_by_name(bad, message):
@@ -429,6 +430,29 @@ def test_under_a_budget_a_first_look_is_reserved_its_own_steps_not_the_horizon(t
         result = optimize(seed=0, out=tmp_path / f"run{steps}", final_episodes=1, curve_episodes=0, budget=40_000,
                           settings=settings.replace(warm_steps=steps))
         assert looked[:2] == codes and result.env_steps <= 40_000
+
+
+@pytest.mark.parametrize("algo", ["cma", "pgpe", "sac"])
+def test_search_steps_cut_the_generations_episodes_and_nothing_else(tmp_path, algo):
+    """A generation's episodes end at ``search_steps``; the warm start, the curve's and the final
+    evaluation's run whole episodes, and a budget need only pay for one cut generation."""
+    settings = SearchSettings(algo=algo, popsize=4, std_init=0.2, generations=3,
+                              **({"warm_start": 8, "warm_top": 2} if algo != "sac" else {}))
+    runs = {steps: optimize(seed=1, out=tmp_path / f"run{steps}", final_episodes=2, curve_episodes=1,
+                            settings=settings.replace(search_steps=steps)) for steps in (None, 30)}
+    whole, cut = runs[None], runs[30]
+    generations = slice(1, None) if algo != "sac" else slice(None)
+    if algo != "sac":
+        assert cut.curve[0] == whole.curve[0]  # the warm start
+    spent = np.diff([0] + [row["env_steps"] for row in cut.curve])[generations]
+    assert (spent <= 4 * 30).all() and spent.sum() < np.diff([0] + [r["env_steps"] for r in whole.curve]).sum()
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=4).unwrapped
+    again = envs.evaluate_params(cut.params[None], np.array([EVAL_SEED]), 2)
+    np.testing.assert_array_equal(again.returns["MountainCarStandard-v0"][0], cut.final_returns)
+    assert again.lengths["MountainCarStandard-v0"].max() > 30
+    bounded = optimize(seed=1, out=tmp_path / "bounded", final_episodes=1, curve_episodes=0, budget=2_000,
+                       settings=settings.replace(search_steps=30, generations=100))
+    assert bounded.stopped == "budget" and 2_000 - 4 * 30 < bounded.env_steps <= 2_000
 
 
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):

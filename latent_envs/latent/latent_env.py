@@ -1,8 +1,8 @@
 """Latent behaviour optimization as a Gymnasium problem: the action is a latent code.
 
 :class:`LatentActionEnv` wraps a task env and a :class:`~latent_envs.Decoder`. One step decodes
-the action ``z`` into the weights of a policy, runs that policy for ``episodes`` full episodes of
-the task and returns their mean return: a one-step episode (a bandit with no context), so any
+the action ``z`` into the weights of a policy, runs that policy for ``episodes`` episodes of the
+task and returns their mean return: a one-step episode (a bandit with no context), so any
 black-box optimizer or SB3 algorithm searches the latent behaviour space. :class:`LatentVectorEnv`
 evaluates ``num_envs`` codes in one batched rollout of :func:`latent_envs.evaluate`; it is the
 ``vector_entry_point`` of every latent task id, so ``gym.make_vec(id, num_envs=64)`` is the fast
@@ -31,7 +31,9 @@ below 2^31. (As in Gymnasium's vector envs, sub-env ``i`` of a vector env reset 
 from ``s + i``, so with ``episodes > 1`` the first step's episodes of neighbouring sub-envs share seeds.)
 
 ## Episode End
-Every step terminates (``terminated=True``, ``truncated=False``).
+Every step terminates (``terminated=True``, ``truncated=False``). A step's task episodes run until
+the task ends them, or for at most ``max_steps`` steps where it is set: a first look at a
+policy that costs a fraction of its whole episodes (``optimize``'s ``search_steps``).
 
 ## Rendering
 ``render_mode="rgb_array"``: ``render()`` is the final frame of the last step's last episode
@@ -145,8 +147,10 @@ class _LatentProblem:
     """What the single and the vector form share: the decoder, the action map, the tasks."""
 
     def __init__(self, task: Task | None, decoder: Decoder, bundled: str | None, episodes: int, normalize_action: bool,
-                 observation_space: spaces.Space, action_space: spaces.Space, env_name: str):
+                 observation_space: spaces.Space, action_space: spaces.Space, env_name: str, max_steps: int | None):
         check_integer("episodes", episodes)
+        #: a step's episodes cut at this many steps (None: the task's time limit)
+        self.max_steps = None if max_steps is None else check_integer("max_steps", max_steps)
         self.decoder = decoder
         self.bundled = bundled  # a bundled decoder pickles by name, any other by value
         family = self.decoder.family
@@ -223,6 +227,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
             ``render_mode="rgb_array"``).
         decoder: a :class:`~latent_envs.Decoder`, a bundled name or a path.
         episodes: episodes per evaluation; the reward is their mean return.
+        max_steps: cut each of a step's episodes after this many steps (None: the task's time limit).
         normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
         render_mode: ``None``, ``"rgb_array"`` or ``"rgb_array_list"``.
         twin_of: set by a task's latent twin's registration (its task's id): ``env`` may not be
@@ -234,7 +239,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": list(RENDER_MODES)}
 
     def __init__(self, env: gym.Env | str, decoder: DecoderLike, episodes: int = 1, normalize_action: bool = True,
-                 render_mode: str | None = None, *, twin_of: str | None = None):
+                 render_mode: str | None = None, max_steps: int | None = None, *, twin_of: str | None = None):
         _check_twin(env, twin_of)
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}")
@@ -254,12 +259,13 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         task = getattr(self.env.unwrapped, "task", None)
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
                                        normalize_action, self.env.observation_space, self.env.action_space,
-                                       self.env.spec.id if self.env.spec else repr(self.env))
+                                       self.env.spec.id if self.env.spec else repr(self.env), max_steps)
         # An env it made itself and does not render is scored by the batched engine, as the vector
         # form scores it; a given env (its wrappers count) or a rendering one by a loop over it.
         self._batched = own_env and render_mode is None and self._problem.task_ids is not None
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
+        self.max_steps = self._problem.max_steps
         self.action_space = self._problem.action_space
         self.observation_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
         self.metadata = {**self.metadata, "render_fps": self.env.metadata.get("render_fps", 30)}
@@ -289,7 +295,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
         seed = _next_seed(self._pending_seed, self.np_random, self.episodes)
         self._pending_seed = None
         if self._batched:
-            result = self._problem.evaluate(code[None], np.array([seed]))
+            result = self._problem.evaluate(code[None], np.array([seed]), max_steps=self.max_steps)
             own, lengths = result.returns[self._problem.own_id][0], result.lengths[self._problem.own_id][0]
             returns = {t: result.returns[t][0] for t in result.tasks}
         else:
@@ -347,7 +353,7 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
             obs, _ = self.env.reset(seed=seed + j)
             if j or not self._at_start:
                 self._record()
-            own[j], lengths[j] = play_episode(self.env, net.act, obs, step)
+            own[j], lengths[j] = play_episode(self.env, net.act, obs, step, self.max_steps)
         self._at_start = False
         return own, lengths, returns
 
@@ -362,7 +368,7 @@ class LatentVectorEnv(VectorEnv):
 
     Args:
         env: a task id, e.g. ``"latent_envs/MountainCarStandard-v0"``.
-        decoder, episodes, normalize_action, render_mode: as for :class:`LatentActionEnv`.
+        decoder, episodes, normalize_action, render_mode, max_steps: as for :class:`LatentActionEnv`.
         num_envs: codes evaluated per step.
         device: where the codes are decoded and the rollout's policy forward runs (see
             :mod:`latent_envs.device`; the physics and the rendering replays stay on the CPU).
@@ -372,7 +378,8 @@ class LatentVectorEnv(VectorEnv):
 
     def __init__(
         self, env: str, decoder: DecoderLike, num_envs: int = 1, episodes: int = 1, normalize_action: bool = True,
-        render_mode: str | None = None, device: Device = "cpu", *, twin_of: str | None = None,
+        render_mode: str | None = None, device: Device = "cpu", max_steps: int | None = None, *,
+        twin_of: str | None = None,
     ):
         _check_twin(env, twin_of)
         check_integer("num_envs", num_envs)
@@ -385,7 +392,8 @@ class LatentVectorEnv(VectorEnv):
         single = loaded.family.spec.make_env(env_id)  # for its spaces; a ValueError if not the decoder's env
         task = getattr(single.unwrapped, "task", None)
         self._problem = _LatentProblem(task if isinstance(task, Task) else None, loaded, bundled, episodes,
-                                       normalize_action, single.observation_space, single.action_space, env_id)
+                                       normalize_action, single.observation_space, single.action_space, env_id,
+                                       max_steps)
         if self._problem.task_ids is None:
             single.close()
             raise ValueError(f"{env} is neither a task nor the env of decoder {loaded!r}: only a loop over the env "
@@ -396,11 +404,13 @@ class LatentVectorEnv(VectorEnv):
         # Rendering replays each sub-env's episodes in a rendering single env (rgb_array: at render()).
         self._unplayed: list[tuple[np.ndarray, int]] = []
         self._views = [
-            LatentActionEnv(env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode)
+            LatentActionEnv(env_id, self._problem.bundled or self.decoder, episodes, normalize_action, render_mode,
+                            max_steps)
             for _ in range(num_envs)
         ] if render_mode else []
         self.episodes = self._problem.episodes
         self.normalize_action = self._problem.normalize_action
+        self.max_steps = self._problem.max_steps
         self.task_id = env_id  #: the task env's id, e.g. "latent_envs/HopperJump-v0" (or "Pendulum-v1")
         self.num_envs = int(num_envs)
         self.single_action_space = self._problem.action_space
@@ -423,7 +433,8 @@ class LatentVectorEnv(VectorEnv):
                        max_steps: int | None = None) -> Evaluation:
         """Returns of ``(n, k)`` latent codes (not actions: see :meth:`latent_code`), policy ``i``'s
         episode ``j`` from ``reset(seed=seeds[i] + j)``, ``episodes`` each (default: the env's):
-        the rollout a step runs, without the step's seeding; ``max_steps`` cuts each episode short."""
+        the rollout a step runs, without the step's seeding, of whole episodes unless ``max_steps``
+        cuts them short (the env's own ``max_steps`` does not)."""
         return self._problem.evaluate(codes, seeds, episodes, self.device, max_steps)
 
     def evaluate_params(self, params: np.ndarray, seeds: np.ndarray, episodes: int | None = None) -> Evaluation:
@@ -457,7 +468,7 @@ class LatentVectorEnv(VectorEnv):
             dtype=np.int64,
         )
         self._pending = [None] * self.num_envs
-        result = problem.evaluate(codes, seeds, device=self.device)
+        result = problem.evaluate(codes, seeds, device=self.device, max_steps=self.max_steps)
         own = result.returns[problem.own_id]
         lengths = result.lengths[problem.own_id]
         obs = np.zeros((self.num_envs, 1), dtype=np.float32)

@@ -199,7 +199,8 @@ def optimize(
                          f"(got {curve_episodes}): the curve's evaluation of the solution is what reaches it")
     if video is not None:
         _check_video(Path(video), task_id, make_env)
-    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device, **kwargs).unwrapped
+    envs: LatentVectorEnv = gym.make_vec(latent_id, num_envs=settings.popsize, device=device,
+                                         max_steps=settings.search_steps, **kwargs).unwrapped
     # the search's and the warm start's episode seeds stay below EVAL_SEED
     seed_limit = (EVAL_SEED - settings.restarts - envs.num_envs * envs.episodes - settings.warm_start_episodes
                   - settings.selection_episodes - settings.refine_episodes(refiner["popsize"], envs.episodes))
@@ -210,7 +211,7 @@ def optimize(
         raise ValueError("out must name the run's folder, got ''")
     out = Path(out) if out is not None else Path("runs/optimize") / f"{safe_name(task_id)}-{algo}-seed{seed}"
 
-    ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes)
+    ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes, settings.search_steps)
     curve: list[dict[str, float]] = []
     trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
     unscored: list[np.ndarray] = []  # the policy weights of the curve's latest rows' solutions, to score
@@ -334,14 +335,17 @@ class _Stopped(Exception):
 
 class _Budget:
     """The env steps a search has used against its ``limit`` (None: no limit). A batch of episodes
-    runs only if it fits in the worst case, every episode running the whole ``horizon``; the limit
-    must pay for one ``generation`` of episodes."""
+    runs only if it fits in the worst case, every episode running the whole ``horizon`` (a
+    generation's episodes their ``search_steps``); the limit must pay for one ``generation`` of
+    episodes."""
 
-    def __init__(self, limit: int | None, horizon: int, generation: int):
-        if limit is not None and check_integer("budget", limit) < generation * horizon:
-            raise ValueError(f"budget must pay for one generation: at least {generation * horizon:,} env steps "
-                             f"({generation} episodes of up to {horizon} steps), got {limit:,}")
+    def __init__(self, limit: int | None, horizon: int, generation: int, search_steps: int | None = None):
         self.limit, self.horizon, self.used = limit, horizon, 0
+        self.search_horizon = min(horizon, search_steps or horizon)  #: a generation's episodes' worst case
+        least = generation * self.search_horizon
+        if limit is not None and check_integer("budget", limit) < least:
+            raise ValueError(f"budget must pay for one generation: at least {least:,} env steps "
+                             f"({generation} episodes of up to {self.search_horizon} steps), got {limit:,}")
 
     def spend(self, steps: int) -> int:
         self.used += steps
@@ -351,13 +355,14 @@ class _Budget:
         """The env steps in ``share`` of what is left (inf without a limit)."""
         return math.inf if self.limit is None else max(0, int((self.limit - self.used) * share))
 
-    def affordable(self, episodes: int, share: float = 1.0) -> int:
-        """How many of ``episodes`` fit, in the worst case, in ``share`` of what is left."""
-        return episodes if self.limit is None else min(episodes, int(self.room(share)) // self.horizon)
+    def affordable(self, episodes: int, share: float = 1.0, horizon: int | None = None) -> int:
+        """How many of ``episodes`` (of up to ``horizon`` steps, default the whole time limit) fit,
+        in the worst case, in ``share`` of what is left."""
+        return episodes if self.limit is None else min(episodes, int(self.room(share)) // (horizon or self.horizon))
 
-    def require(self, episodes: int) -> None:
-        """Stop the search (:class:`_Stopped`) unless ``episodes`` fit."""
-        if self.affordable(episodes) < episodes:
+    def require(self, episodes: int, horizon: int | None = None) -> None:
+        """Stop the search (:class:`_Stopped`) unless ``episodes`` (of up to ``horizon`` steps) fit."""
+        if self.affordable(episodes, horizon=horizon) < episodes:
             raise _Stopped("budget")
 
 
@@ -463,7 +468,7 @@ def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int,
     es = PGPE(center, **settings.pgpe, seed=seed)
     envs.reset(seed=seed)
     for _ in range(es.generations):
-        budget.require(envs.num_envs * envs.episodes)
+        budget.require(envs.num_envs * envs.episodes, budget.search_horizon)
         _, rewards, _, _, info = envs.step(es.ask())
         es.tell(rewards)
         record(rewards, _steps(info), es.center)
@@ -486,7 +491,7 @@ def _cma(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
     )
     envs.reset(seed=seed)
     for _ in range(settings.generations):
-        budget.require(envs.num_envs * envs.episodes)
+        budget.require(envs.num_envs * envs.episodes, budget.search_horizon)
         candidates = np.asarray(es.ask())
         _, rewards, _, _, info = envs.step(candidates)
         es.tell(list(candidates), list(-rewards))
@@ -500,7 +505,8 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
     from stable_baselines3.common.callbacks import BaseCallback
 
     popsize = envs.num_envs
-    env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action)
+    env = LatentActionEnv(envs.task_id, envs.decoder, episodes=envs.episodes, normalize_action=envs.normalize_action,
+                          max_steps=envs.max_steps)
     if algo == "ppo":  # a one-step bandit: short rollouts, no discounting
         model = sb3.PPO(
             "MlpPolicy", env, n_steps=popsize, batch_size=popsize, gamma=0.0, learning_rate=1e-3, seed=seed, verbose=0,
@@ -532,7 +538,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
             if len(self.rewards) == popsize:
                 record(np.array(self.rewards), self.steps, model.predict(obs0, deterministic=True)[0][0])
                 self.rewards, self.steps = [], 0
-                budget.require(popsize * envs.episodes)  # the next generation's steps
+                budget.require(popsize * envs.episodes, budget.search_horizon)  # the next generation's steps
             return True
 
     try:  # whole rollouts of popsize steps

@@ -19,6 +19,12 @@ the search runs ``1 + restarts`` times, each from the next of those codes (best 
 ``seed + r``), and the solution of each is scored on ``warm_episodes`` episodes: the best is the
 result. Every one of those episodes counts in the env steps used.
 
+With ``search_steps`` the generations' episodes are cut short at that many steps: candidates are
+ranked by the first part of their episodes, where a whole one would spend most of its steps on a
+tail that ranks them no differently (a Hopper policy that hops for 250 steps mostly hops for
+1,000). The warm start's second looks, the choice among restarts, the curve and the final
+evaluation still run whole episodes.
+
 Past the decoder: with ``refine="weights"`` the search continues from the latent solution in the
 decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
 family's paper settings (its ``pgpe`` entry: population, learning rates) but the initial spread
@@ -77,6 +83,7 @@ class SearchSettings:
     warm_top: int = 0
     warm_episodes: int = 1
     warm_steps: int | None = None
+    search_steps: int | None = None
     restarts: int = 0
     refine: str | None = None
     refine_generations: int = 100
@@ -87,8 +94,9 @@ class SearchSettings:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, (low, high) in BOUNDS.items():
             object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
-        if self.warm_steps is not None:
-            object.__setattr__(self, "warm_steps", check_integer("warm_steps", self.warm_steps, 1, 1_000_001))
+        for name in ("warm_steps", "search_steps"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check_integer(name, getattr(self, name), 1, 1_000_001))
         for name in ("std_init", "center_lr", "std_lr", "center_lr_final", "refine_std"):
             check_number(name, getattr(self, name), high=MAX_RATE)
         if self.refine is not None and self.refine not in REFINE:

@@ -190,9 +190,11 @@ class PolicyModule(torch.nn.Module):
 
 
 def play_episode(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], obs: np.ndarray,
-                 on_step: Callable[[np.ndarray, float, dict[str, Any]], object] | None = None) -> tuple[float, int]:
+                 on_step: Callable[[np.ndarray, float, dict[str, Any]], object] | None = None,
+                 max_steps: int | None = None) -> tuple[float, int]:
     """Step ``env``, just reset to observation ``obs``, with ``act(obs)`` until its episode ends
-    (terminated or truncated): ``(return, length)``. ``on_step(obs, reward, info)`` sees each step.
+    (terminated or truncated), or for ``max_steps`` steps: ``(return, length)``.
+    ``on_step(obs, reward, info)`` sees each step.
 
     The one single-env loop of the package: latent envs that score by playing, videos, plots and
     profiling go through it; the batched engine equals it episode for episode.
@@ -204,7 +206,7 @@ def play_episode(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], obs: np.
         steps += 1
         if on_step is not None:
             on_step(obs, reward, info)
-        done = terminated or truncated
+        done = terminated or truncated or steps == max_steps
     return total, steps
 
 
