@@ -19,11 +19,10 @@ the search runs ``1 + restarts`` times, each from the next of those codes (best 
 ``seed + r``), and the solution of each is scored on ``warm_episodes`` episodes: the best is the
 result. Every one of those episodes counts in the env steps used.
 
-With ``search_steps`` the generations' episodes are cut short at that many steps: candidates are
-ranked by the first part of their episodes, where a whole one would spend most of its steps on a
-tail that ranks them no differently (a Hopper policy that hops for 250 steps mostly hops for
-1,000). The warm start's second looks, the choice among restarts, the curve and the final
-evaluation still run whole episodes.
+With ``search_steps`` the generations' episodes are cut short at that many steps: the candidates
+are ranked by the first part of their episodes, for a fraction of the cost of whole ones, which
+pays where the behaviour shows early. The warm start's second looks, the choice among restarts,
+the curve and the final evaluation still run whole episodes.
 
 Past the decoder: with ``refine="weights"`` the search continues from the latent solution in the
 decoded policy's weights, for ``refine_generations`` generations of Parameter PGPE with the
