@@ -425,7 +425,8 @@ def test_under_a_budget_a_first_look_is_reserved_its_own_steps_not_the_horizon(t
     monkeypatch.setattr(module, "_cma", lambda *a: a[-2])
     settings = SearchSettings(algo="cma", popsize=8, std_init=0.2, generations=1, warm_start=64, warm_top=4,
                               warm_episodes=1, warm_steps=100)
-    for steps, codes in ((100, [64, 4]), (None, [18, 1])):  # 64 × 100 + 4 × 999 fit in 20,000; 68 × 999 do not
+    # 64 × 100 + 4 × 999 fit in 20,000; whole, 19 first looks do beside the one second look reserved
+    for steps, codes in ((100, [64, 4]), (None, [19, 1])):
         looked.clear()
         result = optimize(seed=0, out=tmp_path / f"run{steps}", final_episodes=1, curve_episodes=0, budget=40_000,
                           settings=settings.replace(warm_steps=steps))
@@ -453,6 +454,31 @@ def test_search_steps_cut_the_generations_episodes_and_nothing_else(tmp_path, al
     bounded = optimize(seed=1, out=tmp_path / "bounded", final_episodes=1, curve_episodes=0, budget=2_000,
                        settings=settings.replace(search_steps=30, generations=100))
     assert bounded.stopped == "budget" and 2_000 - 4 * 30 < bounded.env_steps <= 2_000
+
+
+def test_under_a_budget_the_warm_start_looks_at_the_codes_its_early_ends_leave_room_for(tmp_path, monkeypatch):
+    """Random Hopper codes fall within tens of steps: counted at the whole 1,000 steps each, half
+    of a 60,000-step budget pays for 29 first looks beside the one second look the proportions
+    reserve; batch after batch, the steps they leave pay for all 200 codes and the 8 second looks."""
+    import latent_envs.optim.optimize as module
+    from latent_envs.latent.latent_env import LatentVectorEnv
+
+    looked, evaluate = [], LatentVectorEnv.evaluate_codes
+    monkeypatch.setattr(LatentVectorEnv, "evaluate_codes", lambda self, codes, *a, **k: looked.append(len(codes))
+                        or evaluate(self, codes, *a, **k))
+    monkeypatch.setattr(module, "_cma", lambda *a: a[-2])
+    settings = SearchSettings(algo="cma", popsize=4, std_init=0.2, generations=1, warm_start=200, warm_top=8,
+                              warm_episodes=1)
+    bounded = optimize("latent_envs/LatentHopperForward-v0", seed=0, out=tmp_path / "bounded", final_episodes=1,
+                       curve_episodes=0, budget=60_000, settings=settings)
+    assert looked[0] == 29 and sum(looked[:-1]) == 200 and looked[-1] == 8
+    assert bounded.env_steps <= 30_000
+    looked.clear()
+    free = optimize("latent_envs/LatentHopperForward-v0", seed=0, out=tmp_path / "free", final_episodes=1,
+                    curve_episodes=0, settings=settings)
+    assert looked == [200, 8]
+    np.testing.assert_array_equal(bounded.action, free.action)  # the same codes on the same seeds
+    assert bounded.env_steps == free.env_steps
 
 
 def test_the_default_search_runs_from_the_cli_and_its_arguments_change_it(tmp_path, capsys):

@@ -227,9 +227,9 @@ class LatentActionEnv(gym.Env[np.ndarray, np.ndarray]):
             ``render_mode="rgb_array"``).
         decoder: a :class:`~latent_envs.Decoder`, a bundled name or a path.
         episodes: episodes per evaluation; the reward is their mean return.
-        max_steps: cut each of a step's episodes after this many steps (None: the task's time limit).
         normalize_action: act in ``[-1, 1]^k`` mapped onto the latent box (else the box itself).
         render_mode: ``None``, ``"rgb_array"`` or ``"rgb_array_list"``.
+        max_steps: cut each of a step's episodes after this many steps (None: the task's time limit).
         twin_of: set by a task's latent twin's registration (its task's id): ``env`` may not be
             another (a task id never changes meaning).
 

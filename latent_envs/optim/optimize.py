@@ -154,8 +154,9 @@ def optimize(
         budget: the most env steps the whole search may use (warm start, generations, restarts,
             selection; the curve's and the final evaluation's episodes are not counted). A batch of
             episodes runs only if it fits in the worst case, every episode running the whole time
-            limit (a first look its ``warm_steps``), so the search never exceeds it; the warm start
-            takes at most half of it. The search then stops where it is, with the solution it holds
+            limit (a first look its ``warm_steps``, a generation's episode its ``search_steps``), so
+            the search never exceeds it; the warm start takes at most half of it, looking at its codes
+            in batches, as many as still fit. The search then stops where it is, with the solution it holds
             (see :class:`OptimizeResult` ``stopped``). Default: none, the settings' generations bound
             the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
@@ -389,32 +390,60 @@ def _steps(info: dict[str, Any]) -> int:
 def _warm_start(envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
                 budget: _Budget) -> list[np.ndarray]:
     """The warm start's best actions (codes), best first: ``warm_start`` uniform ones scored on
-    one episode each (of at most ``warm_steps`` steps), from seeds after the search's first
-    generation's, then the ``warm_top`` best
-    on ``warm_episodes`` episodes each, from the seeds after those, ranked by that mean (without
-    ``warm_top``, the one best); one generation of the curve. Under a budget, the codes are the
-    first of the same draws that fit in half of it, in the worst case (every first look all its
-    ``warm_steps``, every second one the whole horizon)."""
+    one episode each (of at most ``warm_steps`` steps), code ``i`` from seed ``first + i`` (the
+    seeds after the search's first generation's), then the ``warm_top`` best on ``warm_episodes``
+    episodes each, from the seeds after all the codes', ranked by that mean (without
+    ``warm_top``, the one best); one generation of the curve. Under a budget the warm start has
+    half of it, counted in the worst case (every first look all its ``warm_steps``, every second
+    one the whole horizon): the codes run in batches, each as many as still fit beside the second
+    looks the same proportions would reserve (all of them if everything fits), then the second
+    looks in batches in what is left. Where episodes end early, most of the codes get looked at."""
     space, n, task = envs.single_action_space, settings.warm_start, envs.task_id
     actions = np.random.default_rng([seed, n]).uniform(space.low, space.high, (n, *space.shape)).astype(np.float32)
+    codes = envs.latent_code(actions)
     top, k = settings.warm_top, settings.warm_episodes
-    worst = n * min(settings.warm_steps or budget.horizon, budget.horizon) + top * k * budget.horizon
-    room = budget.room(share=0.5)
-    if worst > room:  # the same proportions, smaller
-        n, top = max(1, int(n * room) // worst), int(top * room) // worst
-    actions = actions[:n]
+    look = min(settings.warm_steps or budget.horizon, budget.horizon)
+    worst, room = n * look + top * k * budget.horizon, budget.room(share=0.5)
+    again = top if worst <= room else int(top * room) // worst  # the second looks reserved
     first = seed + envs.num_envs * envs.episodes
-    result = envs.evaluate_codes(envs.latent_code(actions), first + np.arange(n), 1, settings.warm_steps)
-    rewards = result.returns[task][:, 0]
-    steps = int(result.lengths[task].sum())
-    ranked = actions[[int(np.argmax(rewards))]]
-    if top:
-        best = np.argsort(-rewards, kind="stable")[:top]
-        again = envs.evaluate_codes(envs.latent_code(actions[best]), first + n + k * np.arange(len(best)), k)
-        steps += int(again.lengths[task].sum())
-        ranked = actions[best[np.argsort(-again.returns[task].mean(axis=1), kind="stable")]]
+
+    def first_looks(i: int, j: int) -> tuple[np.ndarray, int]:
+        result = envs.evaluate_codes(codes[i:j], first + np.arange(i, j), 1, settings.warm_steps)
+        return result.returns[task][:, 0], int(result.lengths[task].sum())
+
+    rewards, steps = _while_it_fits(first_looks, n, look, room, reserve=again * k * budget.horizon)
+    order = np.argsort(-rewards, kind="stable")
+    ranked = actions[order[:1]]
+    if again:
+        best = order[:top]
+
+        def second_looks(i: int, j: int) -> tuple[np.ndarray, int]:
+            result = envs.evaluate_codes(codes[best[i:j]], first + n + k * np.arange(i, j), k)
+            return result.returns[task].mean(axis=1), int(result.lengths[task].sum())
+
+        means, more = _while_it_fits(second_looks, len(best), k * budget.horizon, room - steps)
+        steps += more
+        ranked = actions[best[:len(means)][np.argsort(-means, kind="stable")]]
     record(rewards, steps, ranked[0])
     return list(ranked)
+
+
+def _while_it_fits(score: Callable[[int, int], tuple[np.ndarray, int]], count: int, cost: int, room: float,
+                   reserve: int = 0) -> tuple[np.ndarray, int]:
+    """``score(i, j)`` (the values of items ``i..j-1`` and the env steps used) over ``range(count)``
+    in batches, each of as many items as still fit, at ``cost`` env steps an item in the worst
+    case, in ``room`` beside ``reserve`` after the steps used so far (all at once when ``room`` is
+    unbounded; the first batch at least one item). The values, concatenated, and the steps."""
+    values, used, i = [], 0, 0
+    while i < count:
+        fits = count - i if math.isinf(room) else int(room - used - reserve) // cost
+        if fits < 1 and values:
+            break
+        j = min(count, i + max(fits, 1))
+        batch, steps = score(i, j)
+        values.append(batch)
+        used, i = used + steps, j
+    return np.concatenate(values), used
 
 
 def _select(envs: LatentVectorEnv, settings: SearchSettings, solutions: list[np.ndarray], seed: int,
