@@ -355,7 +355,7 @@ def test_every_latent_task_has_default_and_paper_settings():
     ({"warm_start": 2, "warm_top": 3}, r"warm_top \(3\) cannot exceed warm_start \(2\)"),
     ({"warm_start": 4, "warm_steps": 0}, "warm_steps must be an integer from 1 to"),
     ({"search_steps": 0}, "search_steps must be an integer from 1 to"),
-    ({"algo": "sac", "warm_start": 4}, "a warm start needs a search with a starting point"),
+    ({"algo": "sac", "warm_start": 4}, "warm_start needs a search with a starting point"),
 ])
 def test_bad_search_settings_are_refused_by_name(bad, message):
     with pytest.raises(ValueError, match=message):
@@ -543,6 +543,15 @@ def test_a_budget_is_never_exceeded_and_the_search_stops_with_the_solution_it_ho
     assert (summary["budget"], summary["stopped"], summary["env_steps"]) == (budget, "budget", result.env_steps)
 
 
+@pytest.mark.parametrize("algo", ["pgpe", "cma", "ppo", "sac"])
+def test_a_budget_that_pays_for_every_generation_stops_nothing(tmp_path, algo):
+    settings = dataclasses.replace(search_settings(latent_envs.find_task("ReacherSpeed-v0"), "paper"), algo=algo,
+                                   popsize=4, generations=3)
+    result = optimize("latent_envs/LatentReacherSpeed-v0", seed=1, out=tmp_path / "run", final_episodes=1,
+                      curve_episodes=0, settings=settings, budget=3 * 4 * 50)
+    assert result.stopped is None and len(result.curve) == 3 and result.env_steps == 3 * 4 * 50
+
+
 def test_a_budget_the_settings_do_not_reach_changes_nothing(tmp_path):
     free = optimize("latent_envs/LatentReacherSpeed-v0", seed=2, out=tmp_path / "a", final_episodes=2,
                     curve_episodes=0, settings=RESTARTING)
@@ -566,6 +575,11 @@ def test_until_solved_stops_at_the_first_evaluation_that_reaches_the_threshold(t
 def test_a_budget_below_one_generation_is_refused_naming_the_least(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"budget must pay for one generation: at least 7,992 env steps \(8 episodes"):
         optimize(out=tmp_path / "run", budget=3_000)
+    cut = SearchSettings(algo="cma", popsize=2, generations=1, warm_start=4, search_steps=1)
+    with pytest.raises(ValueError, match=r"the warm start's first look at a code in half of it: at least 1,998 env"):
+        optimize(out=tmp_path / "run", budget=1_000, settings=cut)
+    assert optimize(out=tmp_path / "run", budget=1_000, settings=cut.replace(warm_steps=500),
+                    final_episodes=1, curve_episodes=0).env_steps <= 1_000
     assert main(["optimize", "--budget", "0", "--out", str(tmp_path / "run"), "--quiet"]) == 2
     assert "budget must be a positive integer" in capsys.readouterr().err
     assert main(["optimize", "latent_envs/LatentReacherSpeed-v0", "--budget", "2000", "--until-solved",
@@ -615,6 +629,23 @@ def test_the_refinement_climbs_in_weight_space_and_never_returns_worse_than_its_
         np.testing.assert_array_equal(best, start)
     else:
         assert ((best - target) ** 2).sum() < 0.5 * ((start - target) ** 2).sum()
+
+
+@pytest.mark.parametrize(("limit", "generations"), [(13, 0), (14, 1), (28, 2)])
+def test_a_budget_that_pays_for_no_refinement_generation_keeps_the_start_unscored(limit, generations):
+    """A generation is 10 episodes of one step and the comparison 4: each generation runs only if the
+    comparison still fits after it, and with none the start stands without the comparison."""
+    from latent_envs.optim.optimize import _Budget, _refine
+
+    env, rows, budget = _Quadratic(np.zeros(4)), [], _Budget(limit, 1, 1)
+    settings = SearchSettings(algo="cma", refine="weights", refine_generations=5, warm_episodes=2)
+    pgpe = {"popsize": 10, "std_init": 0.3, "center_lr": 0.1, "std_lr": 0.1, "center_lr_final": 0.1, "generations": 5}
+    start = np.ones(4, np.float32)
+    best, stopped = _refine(env, settings, pgpe, 0, lambda rewards, steps, solution: rows.append(budget.spend(steps)),
+                            start, budget)
+    assert stopped == "budget" and len(rows) == generations + (generations > 0) and env.steps == budget.used <= limit
+    if not generations:
+        np.testing.assert_array_equal(best, start)
 
 
 def test_a_refined_search_runs_from_the_cli_and_a_grid_within_its_budget(tmp_path, capsys):

@@ -22,7 +22,7 @@ solution hold each as the shortest decimal that reads back as the same float32.
 
 Settings (:mod:`latent_envs.optim.settings`): ``"default"``, the package's per task (a warm
 start, then CMA-ES), or ``"paper"``, the paper's Latent PGPE of the family; ``algo``,
-``generations`` and ``warm_start`` change one of them. Algorithms: ``pgpe``
+``generations``, ``warm_start`` and ``refine`` change them (see :func:`resolve_settings`). Algorithms: ``pgpe``
 (:class:`latent_envs.optim.PGPE`) and ``cma`` (CMA-ES of the ``cma`` package, the settings'
 population and initial spread), both on the vector env, one batched rollout per generation;
 ``ppo`` and ``sac`` (Stable-Baselines3 on :class:`~latent_envs.LatentActionEnv`, one code per
@@ -59,8 +59,9 @@ from ..latent.decoder import load_decoder
 from ..latent.latent_env import LatentActionEnv, LatentVectorEnv
 from ..rollout.policies import MLPPolicyFamily, play_episode
 from . import PGPE
-from .settings import ALGOS, STARTED, SearchSettings, SearchSource, SettingsName, search_settings
+from .settings import ALGOS, SearchSettings, SearchSource, SettingsName, search_settings
 
+#: what ``latent-envs optimize`` searches without an id
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
 #: the most episodes of the final and of each curve evaluation
 MAX_EPISODES = 1_000_000
@@ -94,6 +95,7 @@ class OptimizeResult:
 
     @property
     def final_return(self) -> float:
+        """The mean of ``final_returns``."""
         return float(self.final_returns.mean())
 
 
@@ -135,7 +137,11 @@ def optimize(
         algo: one of :data:`ALGOS` (default: the settings').
         generations: search generations (default: the settings'); SB3 algorithms take
             ``generations x popsize`` steps.
-        seed: seed of the search and its episodes.
+        seed: seed of the search and its episodes. The vector env is reset with ``seed`` (sub-env
+            ``i`` from ``seed + i``, Gymnasium's rule; restart ``r`` with ``seed + r``, so the
+            restarts share their generations' start states, shifted by ``r`` sub-envs); the warm
+            start, the choice among restarts and the refinement run their episodes from the
+            seeds after the first generation's, in that order.
         out: output folder (default ``runs/optimize/<task>-<algo>-seed<seed>``).
         final_episodes: episodes of the final evaluation (their seeds start at :data:`EVAL_SEED`).
         curve_episodes: episodes of the per-generation evaluation of the current solution (0: none).
@@ -146,19 +152,20 @@ def optimize(
             train (see :mod:`latent_envs.device`); the physics and the video stay on the CPU.
         warm_start: codes of the warm start (default: the settings'; 0: none, PGPE and CMA-ES
             start at the box's centre). They are drawn uniformly from the action space (seeded by
-            ``seed``) and scored in one batched rollout, the settings' ``warm_top`` best again on
-            ``warm_episodes`` episodes; the best is where the search starts. Their env steps count
-            in the budget, as generation 0 of the curve.
+            ``seed``) and scored in one batched rollout (in batches under a budget), the settings'
+            ``warm_top`` best again on ``warm_episodes`` episodes; the best is where the search
+            starts. Their env steps count in the budget, as generation 0 of the curve.
         settings: ``"default"`` (the package's for the task), ``"paper"`` (the paper's Latent PGPE
             of the family) or a :class:`~latent_envs.optim.SearchSettings`.
         budget: the most env steps the whole search may use (warm start, generations, restarts,
-            selection; the curve's and the final evaluation's episodes are not counted). A batch of
+            selection, refinement; the curve's and the final evaluation's episodes are not counted). A batch of
             episodes runs only if it fits in the worst case, every episode running the whole time
             limit (a first look its ``warm_steps``, a generation's episode its ``search_steps``), so
             the search never exceeds it; the warm start takes at most half of it, looking at its codes
             in batches, as many as still fit. The search then stops where it is, with the solution it holds
-            (see :class:`OptimizeResult` ``stopped``). Default: none, the settings' generations bound
-            the search.
+            (see :class:`OptimizeResult` ``stopped``); a latent search that the budget stops is not
+            refined. The budget must pay for one generation and, with a warm start, for one first
+            look in its half. Default: none, the settings' generations bound the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
             ``reward_threshold`` (needs one, and ``curve_episodes``).
         refine: ``"weights"``: once the latent search ends, go on in the decoded policy's weights
@@ -212,7 +219,9 @@ def optimize(
         raise ValueError("out must name the run's folder, got ''")
     out = Path(out) if out is not None else Path("runs/optimize") / f"{safe_name(task_id)}-{algo}-seed{seed}"
 
-    ledger = _Budget(budget, spec.max_episode_steps, settings.popsize * envs.episodes, settings.search_steps)
+    horizon = spec.max_episode_steps
+    ledger = _Budget(budget, horizon, settings.popsize * envs.episodes, settings.search_steps,
+                     look=min(settings.warm_steps or horizon, horizon) if warm_start else 0)
     curve: list[dict[str, float]] = []
     trail: list[tuple[np.ndarray, float]] = []  # each restart's latest solution and generation mean
     unscored: list[np.ndarray] = []  # the policy weights of the curve's latest rows' solutions, to score
@@ -255,7 +264,7 @@ def optimize(
         _claim(out, overwrite)
         if video is not None:
             writable_folder(Path(video).parent, "the --video folder")
-        start = time.perf_counter()
+        began = time.perf_counter()
         total = (generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
                  + (settings.refine_generations + 1 if settings.refine else 0))
         bar = tqdm(total=total, desc=f"{algo} on {task_id}", unit="gen",
@@ -268,7 +277,7 @@ def optimize(
                 runner = {"pgpe": _pgpe, "cma": _cma, "ppo": _sb3, "sac": _sb3}[algo]
                 solutions = [runner(algo, envs, settings, seed + r, functools.partial(record, restart=r), start,
                                     ledger) for r, start in enumerate(starts[:1 + settings.restarts])]
-                solution = (_select(envs, settings, solutions, seed, record, ledger) if settings.restarts
+                solution = (_select(envs, settings, solutions, seed, record, ledger) if len(solutions) > 1
                             else solutions[0])
             except _Stopped as stop:
                 stopped, solution = stop.reason, stop.solution
@@ -292,17 +301,19 @@ def optimize(
         final = envs.evaluate_params(params[None], np.array([EVAL_SEED]), final_episodes).returns[task_id][0]
         result = OptimizeResult(latent_id if latent_id != LATENT_ID else task_id, algo, name, seed, code, action,
                                 final, ledger.used, curve, out, settings, budget, stopped, params)
-        _save(result, time.perf_counter() - start, task_id, threshold)
+        _save(result, time.perf_counter() - began, task_id, threshold)
         if video is not None:
             write_video(make_env, dec.family, params, Path(video), EVAL_SEED)
     return result
 
 
-def resolve_settings(settings: SettingsName | SearchSettings, task: Any, algo: str | None = None,
+def resolve_settings(settings: SettingsName | SearchSettings, task: SearchSource, algo: str | None = None,
                      generations: int | None = None, warm_start: int | None = None,
                      refine: str | None = None) -> SearchSettings:
     """The search settings of ``task`` (a ``TaskSpec``, or a Gymnasium env's family): ``settings`` (a name:
-    the task's) with the arguments that change them (``refine="none"``: no refinement)."""
+    the task's) with the arguments that change them: an ``algo`` without a starting point (ppo, sac)
+    drops the warm start and the restarts, ``warm_start`` caps ``warm_top`` at itself and the
+    restarts at ``warm_top - 1``, ``refine="none"`` drops the refinement."""
     base = settings if isinstance(settings, SearchSettings) else search_settings(task, settings)
     changes: dict[str, Any] = {}
     if refine is not None:
@@ -313,9 +324,6 @@ def resolve_settings(settings: SettingsName | SearchSettings, task: Any, algo: s
         changes["generations"] = generations
     if warm_start is not None:
         check_integer("warm_start", warm_start, 0)
-        if warm_start and (algo or base.algo) not in STARTED:
-            raise ValueError(f"warm_start needs a search with a starting point ({', '.join(STARTED)}), "
-                             f"not {algo or base.algo}")
         top = min(base.warm_top, warm_start)
         changes.update(warm_start=warm_start, warm_top=top, restarts=min(base.restarts, max(top - 1, 0)))
     return base.replace(**changes)
@@ -338,15 +346,21 @@ class _Budget:
     """The env steps a search has used against its ``limit`` (None: no limit). A batch of episodes
     runs only if it fits in the worst case, every episode running the whole ``horizon`` (a
     generation's episodes their ``search_steps``); the limit must pay for one ``generation`` of
-    episodes."""
+    episodes and, in its half, for a warm start's first ``look`` at one code (0: no warm start)."""
 
-    def __init__(self, limit: int | None, horizon: int, generation: int, search_steps: int | None = None):
+    def __init__(self, limit: int | None, horizon: int, generation: int, search_steps: int | None = None,
+                 look: int = 0):
         self.limit, self.horizon, self.used = limit, horizon, 0
         self.search_horizon = min(horizon, search_steps or horizon)  #: a generation's episodes' worst case
+        if limit is None:
+            return
         least = generation * self.search_horizon
-        if limit is not None and check_integer("budget", limit) < least:
+        if check_integer("budget", limit) < least:
             raise ValueError(f"budget must pay for one generation: at least {least:,} env steps "
                              f"({generation} episodes of up to {self.search_horizon} steps), got {limit:,}")
+        if limit < 2 * look:
+            raise ValueError(f"budget must pay for the warm start's first look at a code in half of it: at least "
+                             f"{2 * look:,} env steps (an episode of up to {look} steps), got {limit:,}")
 
     def spend(self, steps: int) -> int:
         self.used += steps
@@ -466,13 +480,16 @@ def _refine(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any
     """Parameter PGPE (``pgpe``: its keyword arguments) on the policy weights from ``start``, the
     decoded latent solution, candidate ``i`` of generation ``g`` scored on the latent env's episodes
     from seed ``first + (g * popsize + i) * episodes``; then the refined centre against ``start``
-    on ``warm_episodes`` episodes (the same seeds), the better first. Returns it and ``"budget"``
-    if the budget stopped the generations (whose last batch leaves room for the comparison)."""
+    on ``warm_episodes`` episodes (the same seeds). Returns the better of the two and ``"budget"``
+    if the budget stopped the generations (each generation runs only if the comparison still fits
+    after it; ``start`` itself, unscored again, if none fits)."""
     task, k, compare = envs.task_id, envs.episodes, 2 * settings.warm_episodes
     es = PGPE(start.astype(np.float64), **pgpe, seed=first)
     stopped = None
     for g in range(es.generations):
         if budget.affordable(es.popsize * k + compare) < es.popsize * k + compare:
+            if g == 0:
+                return start, "budget"
             stopped = "budget"
             break
         seeds = first + (g * es.popsize + np.arange(es.popsize)) * k
@@ -481,8 +498,6 @@ def _refine(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any
         es.tell(rewards)
         record(rewards, int(result.lengths[task].sum()), es.center.astype(np.float32))
     refined = es.center.astype(np.float32)
-    if budget.affordable(compare) < compare:  # only a budget too small for one generation and the comparison
-        return refined, "budget"
     seed = first + es.generations * es.popsize * k
     both = envs.evaluate_params(np.stack([refined, start]), np.array([seed, seed]), settings.warm_episodes)
     means = both.returns[task].mean(axis=1)
@@ -567,11 +582,13 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
             if len(self.rewards) == popsize:
                 record(np.array(self.rewards), self.steps, model.predict(obs0, deterministic=True)[0][0])
                 self.rewards, self.steps = [], 0
-                budget.require(popsize * envs.episodes, budget.search_horizon)  # the next generation's steps
+                if self.num_timesteps < total:  # the next generation's steps
+                    budget.require(popsize * envs.episodes, budget.search_horizon)
             return True
 
+    total = settings.generations * popsize
     try:  # whole rollouts of popsize steps
-        model.learn(total_timesteps=settings.generations * popsize, callback=Recorder())
+        model.learn(total_timesteps=total, callback=Recorder())
     finally:
         env.close()
     return model.predict(obs0, deterministic=True)[0][0]

@@ -66,7 +66,7 @@ class PGPE:
     def __init__(self, center: ArrayLike, *, popsize: int, std_init: float | ArrayLike, center_lr: float,
                  std_lr: float = 0.1, generations: int = 100, center_lr_final: float = 1.0, beta1: float = 0.2,
                  beta2: float = 0.999, epsilon: float = 1e-8, natural_gradient: bool = False,
-                 normalize_fitness: bool = True, seed: int | None = None):
+                 normalize_fitness: bool = True, seed: int | None = None) -> None:
         mu = np.array(center, dtype=np.float64)
         if mu.ndim != 1 or mu.size == 0 or not np.isfinite(mu).all():
             raise ValueError(f"center must be a finite 1-D vector, got shape {mu.shape}")

@@ -106,7 +106,7 @@ class SearchSettings:
             raise ValueError(f"{self.restarts} restarts need a start each: warm_top >= {self.restarts + 1}, "
                              f"got {self.warm_top}")
         if self.warm_start and self.algo not in STARTED:
-            raise ValueError(f"a warm start needs a search with a starting point ({', '.join(STARTED)}), "
+            raise ValueError(f"warm_start needs a search with a starting point ({', '.join(STARTED)}), "
                              f"not {self.algo}")
 
     @classmethod
