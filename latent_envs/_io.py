@@ -155,7 +155,7 @@ def parse_json(text: str, what: str) -> object:
     for the parser."""
     try:
         return json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as error:
+    except (ValueError, RecursionError) as error:  # a JSONDecodeError, or an integer past Python's digit limit
         reason = "nested too deeply" if isinstance(error, RecursionError) else str(error)
         raise ValueError(f"{what} is corrupt ({reason})") from None
 

@@ -102,7 +102,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     decoder = load_decoder(args.decoder)
     folder, out = _evaluation_folders(args)
-    data_path = Path(args.dataset) if args.dataset else (folder or out) / "dataset.npz"
+    data_path = Path(args.dataset) if args.dataset else _recipe_path(folder or out)
     if not data_path.exists() and (args.dataset or folder is not None):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
     plots = Path(args.plots) if args.plots else out / "plots"
@@ -132,6 +132,14 @@ def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
     if folder is not None and not _in_package(folder):
         return folder, Path(args.out) if args.out else folder
     return None, Path(args.out) if args.out else Path("runs/evaluate") / (folder.name if folder else args.decoder)
+
+
+def _recipe_path(folder: Path) -> Path:
+    """``folder/dataset.npz``; for ``pretrain``'s best hold-out decoder, ``RUN/best``, its run's ``RUN/dataset.npz``."""
+    path = folder / "dataset.npz"
+    if not path.exists() and folder.name == "best" and (folder.parent / "dataset.npz").exists():
+        return folder.parent / "dataset.npz"
+    return path
 
 
 def _evaluation_dataset(decoder: Decoder, path: Path, progress: bool, device: torch.device) -> PolicyDataset:
@@ -238,7 +246,7 @@ def _device_option(parser: argparse.ArgumentParser, what: str) -> None:
 
 def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> None:
     """``--settings`` and the options that change them: ``--algo`` (with ``algo``), ``--generations``,
-    ``--warm-start``."""
+    ``--warm-start``, ``--budget``, ``--until-solved`` and ``--refine``."""
     from .optim.settings import ALGOS, REFINE, SETTINGS
 
     parser.add_argument("--settings", choices=SETTINGS, default="default",
@@ -251,7 +259,8 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
                         "steps; default: the settings'; 0: start at the box's centre)")
     parser.add_argument("--budget", type=int, metavar="ENV_STEPS",
                         help="the most env steps the search may use (warm start, generations, restarts, "
-                        "selection); it stops with the solution it holds (default: the settings' generations)")
+                        "selection, refinement); it stops with the solution it holds (default: the settings' "
+                        "generations)")
     parser.add_argument("--until-solved", action="store_true",
                         help="stop once the solution's evaluation reaches the task's reward_threshold")
     parser.add_argument("--refine", choices=(*REFINE, "none"),

@@ -437,6 +437,8 @@ def run_grid(
     if todo:
         ray = connect(address, num_cpus)
         for i in todo:  # the settings first: a folder without all the outputs beside them is unfinished
+            for name in OUTPUTS:  # what ran there before, unfinished or (with overwrite) another run
+                (folders[i] / name).unlink(missing_ok=True)
             spec = json.dumps(asdict(runs[i]), indent=2) + "\n"
             atomic_write(folders[i] / RUN_SPEC, lambda tmp, spec=spec: Path(tmp).write_text(spec))
         task = _remote(_optimize_run)

@@ -159,6 +159,27 @@ def test_a_finished_run_whose_settings_name_now_means_other_settings_is_not_take
     assert [o.status for o in run_grid(runs, out, progress=False)] == ["skipped"]
 
 
+def test_an_overwritten_run_stopped_before_it_starts_is_not_taken_for_the_old_one(tmp_path, monkeypatch):
+    import latent_envs.distributed as distributed
+
+    out, runs = tmp_path / "grid", grid(["MountainCarStandard-v0"], seeds=[0], **TINY)
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]
+    other = grid(["MountainCarStandard-v0"], seeds=[0], **{**TINY, "final_episodes": 3})
+
+    def stopped(function):  # the driver stops once the settings are written, before any run starts
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(distributed, "_remote", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        run_grid(other, out, progress=False, overwrite=True)
+    folder = out / other[0].name
+    assert json.loads((folder / RUN_SPEC).read_text())["final_episodes"] == 3
+    assert not any((folder / name).exists() for name in OUTPUTS)  # the old run's outputs are gone
+    monkeypatch.undo()
+    outcomes = run_grid(other, out, progress=False)
+    assert [o.status for o in outcomes] == ["finished"] and outcomes[0].summary["final_episodes"] == 3
+
+
 def test_damaged_grid_records_are_named_or_run_again(tmp_path):
     out, runs = tmp_path / "grid", grid(["MountainCarStandard-v0"], seeds=[0], **TINY)
     assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]

@@ -76,6 +76,24 @@ def test_mountain_car_standard_is_gymnasiums_mountain_car_bit_for_bit():
                 break
 
 
+def test_a_car_that_lands_on_the_goal_reaches_it_as_in_gymnasium():
+    """A step from this state ends exactly at float32(0.45), Gymnasium's goal as its float32 state sees it."""
+    from latent_envs.envs.mountain_car import simulator
+
+    state = np.array([0.4, 0.05090586096048355], np.float32)
+    ref, ours = (gym.make(i).unwrapped for i in ("MountainCarContinuous-v0", "latent_envs/MountainCarStandard-v0"))
+    for env in (ref, ours):
+        env.reset(seed=0)
+        env.state = state.copy()
+    ra, rb = ref.step(np.zeros(1, np.float32)), ours.step(np.zeros(1, np.float32))
+    assert ra[0][0] == np.float32(0.45) and ra[2] and ra[1] == 100.0
+    assert np.array_equal(ra[0], rb[0]) and ra[1:4] == rb[1:4]
+    cars = simulator(1)
+    cars.start(np.array([0]), np.array([0]))
+    cars._fresh[:], cars._position[:], cars._velocity[:] = False, state[0], state[1]
+    assert cars.step(np.array([0]), np.zeros((1, 1), np.float32))["at_right_goal"].all()
+
+
 #: each family's task whose reward is its Gymnasium env's own, and that env (with the family's fixed keywords)
 STANDARD = [
     ("SwimmerStandard-v0", "Swimmer-v5", {}),

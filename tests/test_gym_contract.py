@@ -158,6 +158,19 @@ def test_a_bundled_decoder_pickles_by_name_any_other_by_value(tmp_path, random_d
         assert clone.unwrapped.decoder is not env.unwrapped.decoder
 
 
+def test_a_bundled_name_means_the_bundled_decoder_whatever_the_working_folder_holds(tmp_path, monkeypatch,
+                                                                                     random_decoder):
+    name = "mountaincar-medium-2d"
+    random_decoder("mountaincar", "medium", 2).save(tmp_path / name)  # a folder of the same name
+    z = np.array([[0.3, -0.7]], np.float32)
+    bundled = latent_envs.load_decoder(name).decode(z)
+    monkeypatch.chdir(tmp_path)
+    np.testing.assert_array_equal(latent_envs.load_decoder(name).decode(z), bundled)
+    assert not np.array_equal(latent_envs.load_decoder(f"./{name}").decode(z), bundled)
+    clone = pickle.loads(pickle.dumps(gym.make(LATENT_MOUNTAIN_CAR)))  # reloaded by name here
+    np.testing.assert_array_equal(clone.unwrapped.decoder.decode(z), bundled)
+
+
 def test_a_task_spec_that_is_not_the_catalogues_does_not_pickle():
     import dataclasses
 
@@ -338,15 +351,14 @@ def test_a_mujoco_latent_env_renders(mujoco_renders):
     assert all(f.dtype == np.uint8 and f.shape[2] == 3 for f in frames)
 
 
-def test_record_video_records_the_behaviour_of_a_code(tmp_path, pygame_renders):
-    pytest.importorskip("moviepy", reason="gymnasium.wrappers.RecordVideo writes with moviepy")
-    from gymnasium.wrappers import RecordVideo
-
-    env = RecordVideo(short_latent(LATENT_MOUNTAIN_CAR, render_mode="rgb_array_list"), str(tmp_path / "videos"),
-                      episode_trigger=lambda episode: True, disable_logger=True)
+def test_the_frames_of_a_codes_episode_make_a_video_of_every_step(tmp_path, pygame_renders):
+    iio = pytest.importorskip("imageio.v3", reason="the render extra's imageio writes the video")
+    pytest.importorskip("imageio_ffmpeg", reason="an .mp4 needs imageio-ffmpeg")
+    env = short_latent(LATENT_MOUNTAIN_CAR, render_mode="rgb_array_list")
     env.reset(seed=0)
     length = env.step(env.action_space.sample())[4]["episode_lengths"][0]
+    frames = env.render()
+    iio.imwrite(tmp_path / "code.mp4", frames, fps=env.metadata["render_fps"])
     env.close()
-    videos = list((tmp_path / "videos").glob("*.mp4"))
-    assert len(videos) == 1 and videos[0].stat().st_size > 0
-    assert len(env.render_history) == length + 1
+    assert len(frames) == length + 1  # the start and every step
+    assert sum(1 for _ in iio.imiter(tmp_path / "code.mp4", plugin="FFMPEG")) == length + 1

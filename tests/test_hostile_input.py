@@ -222,6 +222,7 @@ CARD_DAMAGE = {
     "num_params string": lambda f: edit_card(f, lambda c: c.update(num_params="17")),
     "not an object": lambda f: (f / CARD).write_text("[1, 2]"),
     "not UTF-8": lambda f: (f / CARD).write_bytes(b"\xff\xfe{"),
+    "an integer of 5,000 digits": lambda f: (f / CARD).write_text('{"latent_dim": ' + "9" * 5000 + "}"),
 }
 
 
@@ -301,6 +302,29 @@ def test_the_api_refuses_bad_values_by_name(tmp_path):
     with pytest.raises(TypeError, match="env must be a Gymnasium env or an env id, got NoneType"):
         latent_envs.LatentActionEnv(None, "mountaincar-medium-2d")
     assert not (tmp_path / "r").exists()
+
+
+def test_empty_or_odd_arguments_are_refused_by_name(random_decoder):
+    with pytest.raises(ValueError, match="a task id is a string such as 'HopperJump-v0', got None"):
+        latent_envs.find_task(None)
+    with pytest.raises(ValueError, match="no tasks given: name at least one of hopper's"):
+        latent_envs.load_family("hopper").find_tasks([])
+    envs = gym.make_vec("latent_envs/LatentMountainCarStandard-v0", num_envs=2).unwrapped
+    with pytest.raises(ValueError, match="episodes"):
+        envs.evaluate_codes(np.zeros((1, 2), np.float32), np.array([0]), episodes=0)
+    decoder = random_decoder("mountaincar", "small", 2)
+    z = torch.zeros((3, 2), requires_grad=True)
+    np.testing.assert_array_equal(decoder.decode(z), decoder.decode(np.zeros((3, 2), np.float32)))
+
+
+def test_a_decoder_that_does_not_fit_in_float16_is_not_saved_as_one(tmp_path, random_decoder):
+    decoder = random_decoder("mountaincar", "small", 2)
+    decoder.mean[0] = 1e6  # past float16's 65,504
+    with pytest.raises(ValueError, match=r"does not fit in float16: mean would not read back"):
+        decoder.save(tmp_path / "half", dtype=torch.float16)
+    assert not (tmp_path / "half" / CARD).exists()
+    decoder.save(tmp_path / "full")  # float32 holds it
+    assert latent_envs.load_decoder(tmp_path / "full").mean[0] == 1e6
 
 
 def test_a_decoder_and_a_dataset_of_one_id_but_other_profiles_say_so(tmp_path):

@@ -556,9 +556,10 @@ def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkey
     again = dataset_returns(dataset, cache=cache)
     for t in first:
         np.testing.assert_array_equal(again[t], first[t])
-    other = replace(dataset, indices=np.arange(0, 12, 3, dtype=np.int64))
-    with pytest.raises(ValueError, match="does not hold 4 returns"):
-        dataset_returns(other, cache=cache)
+    for other, seed in ((replace(dataset, indices=np.arange(1, 12, 2, dtype=np.int64)), 0), (dataset, 7),
+                        (replace(dataset, seed=1), 0)):  # other policies of as many, another episode seed
+        with pytest.raises(ValueError, match="holds the returns of another dataset or episode seed"):
+            dataset_returns(other, seed=seed, cache=cache)
 
 
 def test_evaluate_latent_and_plots(tmp_path):

@@ -187,6 +187,13 @@ def test_an_unwritable_output_folder_is_a_clear_error(tmp_path):
 
 
 # -- finished work is kept --------------------------------------------------------------------------
+def test_the_best_decoder_of_a_run_evaluates_on_its_runs_dataset(finished, tmp_path, capsys):
+    folder = run_copy(finished, tmp_path)
+    assert main(["evaluate", str(folder / "best"), "--quiet"]) == 0
+    assert Decoder.load(folder / "best").card["recovery"]["codes"] > 0
+    assert not (folder / "best" / "dataset.npz").exists()  # the run's own recipe, not a regenerated copy
+
+
 def test_rerunning_a_finished_pretrain_leaves_it_untouched(finished, tmp_path, capsys):
     folder = run_copy(finished, tmp_path)
     decoder = Decoder.load(folder)

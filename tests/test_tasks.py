@@ -644,3 +644,10 @@ def test_env_docstring_states_the_catalogues_thresholds(family):
         assert after, f"{family}'s docstring does not name {task_id}"
         stated = re.search(r"``([^`]+)``", after).group(1)
         assert stated == _condition(dict(task.reward)), f"{task_id}: docstring says {stated!r}"
+
+
+@pytest.mark.parametrize("family", FAMILY_NAMES)
+def test_every_catalogue_termination_names_a_boolean_feature(family):
+    entry = load_family(family)
+    ends = {task.terminates_when for task in entry.tasks.values()} - {None}
+    assert ends <= set(entry.boolean_features()) <= set(entry.feature_names())

@@ -142,7 +142,8 @@ def test_a_pickled_task_registers_itself_in_a_fresh_process(tasks):
     ("test/HopperBackUpright-v0", {"reward": {"kind": "feature", "feature": "x_velocity"}},
      "already registered with another definition"),
     ("test/HopperX-v0", {"terminates_when": 3}, "terminates_when must name a boolean feature"),
-    ("test/HopperX-v0", {"terminates_when": "fallen"}, "its features: rootx_pos, rootx_vel, .*, unhealthy"),
+    ("test/HopperX-v0", {"terminates_when": "fallen"}, "got 'fallen'; its boolean features: unhealthy$"),
+    ("test/HopperX-v0", {"terminates_when": "z"}, "must name a boolean feature of hopper, got 'z'"),
     ("test/HopperX-v0", {"reward": {"kind": "square", "feature": "tilt"}},
      "hopper has no feature .tilt.; its features: rootx_pos, .*, foot_joint_vel, x_velocity, z_velocity, z, pitch"),
 ])

@@ -119,6 +119,8 @@ class FamilySpec:
 
     def find_tasks(self, ids: Sequence[str]) -> list[TaskSpec]:
         """The tasks ``ids`` name (see :func:`find_task`); a ValueError unless they are this family's."""
+        if not ids:
+            raise ValueError(f"no tasks given: name at least one of {self.name}'s ({', '.join(self.task_ids)})")
         specs = [find_task(i) for i in ids]
         families = sorted({s.family for s in specs})
         if len(families) > 1:
@@ -149,7 +151,11 @@ class FamilySpec:
 
     def feature_names(self) -> tuple[str, ...]:
         """The names of the features its tasks' rewards and terminations read (a step's ``info``)."""
-        return _feature_names(self.name)
+        return tuple(_features(self.name))
+
+    def boolean_features(self) -> tuple[str, ...]:
+        """Those of :meth:`feature_names` that a termination may name: the boolean ones."""
+        return tuple(name for name, is_bool in _features(self.name).items() if is_bool)
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` as its policies see it: its own observations, and actions in ``[-1, 1]``
@@ -173,13 +179,14 @@ def _check_vectorization(family: str, vectorization: str) -> None:
 
 
 @functools.cache
-def _feature_names(name: str) -> tuple[str, ...]:
-    """What one step of the family's env measures, in its order."""
+def _features(name: str) -> dict[str, bool]:
+    """What one step of the family's env measures, in its order: each feature's name, and whether it is boolean."""
     family = load_family(name)
     env = family.make_env(next(iter(family.tasks)))
     try:
         env.reset(seed=0)
-        return tuple(env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[4])
+        info = env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[4]
+        return {key: np.asarray(value).dtype == bool for key, value in info.items()}
     finally:
         env.close()
 
@@ -324,6 +331,9 @@ def find_task(task_id: str) -> TaskSpec:
     """Look a task up by ``"HopperJump-v0"``, ``"latent_envs/HopperJump-v0"`` or
     ``"latent_envs:latent_envs/HopperJump-v0"`` (see :func:`parse_task_id`)."""
     tasks = all_tasks()
+    if not isinstance(task_id, str):
+        raise ValueError(f"a task id is a string such as 'HopperJump-v0', got {task_id!r}; "
+                         "see latent_envs.list_tasks()")
     try:
         short, latent = parse_task_id(task_id)
     except ValueError:

@@ -47,6 +47,13 @@ def dynamics(position: np.ndarray, velocity: np.ndarray, action: np.ndarray) -> 
     return position.astype(np.float32), velocity.astype(np.float32)
 
 
+def goal_parameters() -> dict[str, float]:
+    """The family's goal thresholds (catalogue ``parameters``) rounded to float32, as Gymnasium
+    compares its float32 state with them: one car's Python floats and a batch's float32 arrays
+    then reach a goal at the same positions."""
+    return {name: float(np.float32(value)) for name, value in load_family(FAMILY).parameters.items()}
+
+
 def measure(position: np.ndarray, velocity: np.ndarray, action: np.ndarray, params: Mapping[str, float]) -> Features:
     """The features the rewards and terminations of the catalogue read, after a step.
 
@@ -117,7 +124,7 @@ class MountainCarEnv(TaskEnv, Continuous_MountainCarEnv):
         super().__init__(render_mode=render_mode)
         self.state: np.ndarray | None = None
         self.task = Task.from_id(task, FAMILY)
-        self._params = dict(load_family(FAMILY).parameters)
+        self._params = goal_parameters()
 
     @property
     def started(self) -> bool:
@@ -144,7 +151,7 @@ class MountainCarSimulator(Simulator):
 
     def __init__(self, capacity: int) -> None:
         self.capacity = capacity
-        self._params = dict(load_family(FAMILY).parameters)
+        self._params = goal_parameters()
         # Gymnasium's state is float64 until the first step, float32 after: keep both.
         self._start = np.zeros(capacity)
         self._fresh = np.zeros(capacity, dtype=bool)

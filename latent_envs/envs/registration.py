@@ -128,6 +128,9 @@ def _family_features(family: str, terminates_when: str | None) -> tuple[tuple[st
     for a family that is neither in the catalogue nor a registered env outside it."""
     if family in FAMILY_NAMES:
         entry = load_family(family)
+        if terminates_when is not None and terminates_when not in entry.boolean_features():
+            raise ValueError(f"terminates_when must name a boolean feature of {family}, got {terminates_when!r}; "
+                             f"its boolean features: {', '.join(entry.boolean_features())}")
         return entry.feature_names(), entry.search, terminates_when
     module, plain = split_env_id(family) if isinstance(family, str) else (None, None)
     if plain is None or module is not None or names_task(plain) or not re.search(r"-v\d+$", plain):

@@ -98,6 +98,8 @@ class Decoder:
         may differ from the CPU's in their last bits, so that, rarely, a weight rounds to the
         neighbouring float32.
         """
+        if isinstance(z, torch.Tensor):  # a tensor that needs gradients, or lives on a GPU
+            z = z.detach().cpu()
         codes = torch.as_tensor(np.asarray(z, dtype=np.float32))
         single = codes.ndim == 1
         codes = codes.unsqueeze(0) if single else codes
@@ -140,6 +142,11 @@ class Decoder:
             std=self.std.to(dtype).contiguous(),
             codes_quantiles=self.codes_quantiles.contiguous(),
         )
+        lost = [name for name, t in tensors.items() if not torch.isfinite(t).all()] + (
+            ["std (a zero)"] if (tensors["std"] <= 0).any() else [])
+        if lost:
+            raise ValueError(f"the decoder does not fit in {_STORAGE[dtype]}: {', '.join(lost)} would not read "
+                             "back (save it as float32)")
         atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, tmp, metadata={"format": FORMAT}))
         return self._write_card(folder, _STORAGE[dtype])
 
@@ -157,6 +164,7 @@ class Decoder:
             "num_params": self.family.num_params,
             "storage": storage,
         }
+        card["format"] = FORMAT  # whatever the card held: the format this writes
         atomic_write(
             folder / CARD, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2, default=_jsonable) + "\n")
         )
@@ -244,18 +252,21 @@ def list_pretrained() -> list[str]:
 
 def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     """A :class:`Decoder` from a bundled name (see :func:`list_pretrained`) or a path (a
-    ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is."""
+    ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is.
+    A bundled name always means the bundled decoder, whatever the working folder holds
+    (``./<name>`` is a folder of that name)."""
     if isinstance(decoder, Decoder):
         return decoder
     if not isinstance(decoder, (str, os.PathLike)):
         raise TypeError(f"decoder must be a bundled name, a path or a Decoder, not {type(decoder).__name__} "
                         f"({decoder!r}); bundled: {', '.join(list_pretrained())}")
-    if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
+    if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder:
         bundled = resources.files(BUNDLE).joinpath(decoder)
-        if not bundled.joinpath(CARD).is_file():
+        if bundled.joinpath(CARD).is_file():
+            with resources.as_file(bundled) as folder:
+                return Decoder.load(folder)
+        if not Path(decoder).exists():
             raise ValueError(
                 f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path"
             )
-        with resources.as_file(bundled) as folder:
-            return Decoder.load(folder)
     return Decoder.load(decoder)

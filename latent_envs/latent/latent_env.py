@@ -39,13 +39,14 @@ policy that costs a fraction of its whole episodes (``optimize``'s ``search_step
 ``render_mode="rgb_array"``: ``render()`` is the final frame of the last step's last episode
 (drawn when asked for: a step costs what it does without rendering); ``"rgb_array_list"``: the
 frames of the step's episodes, each from its start, that no earlier ``render()`` returned
-(Gymnasium's ``RenderCollection`` convention), so that ``gymnasium.wrappers.RecordVideo``
-records the behaviour a code decodes to (every frame is kept: a 1000-step MuJoCo episode at
-480x480 is 0.7 GB). After ``reset``, both show the start of the next step's first episode. Only
-with a render mode is the task env made with ``render_mode="rgb_array"``. The vector form renders
-as ``SyncVectorEnv`` does, a tuple of one render per sub-env, replaying every sub-env's episodes
-in a rendering single env (with ``rgb_array``, when ``render()`` asks). MuJoCo renders
-offscreen: without a display, set ``MUJOCO_GL=egl`` (or ``osmesa``).
+(Gymnasium's ``RenderCollection`` convention; every frame is kept: a 1000-step MuJoCo episode
+at 480x480 is 0.7 GB), which ``imageio.v3.imwrite(path, frames, fps=...)`` writes as a video of
+the behaviour a code decodes to (``gymnasium.wrappers.RecordVideo`` writes one frame a step).
+After ``reset``, both show the start of the next step's first episode. Only with a render mode
+is the task env made with ``render_mode="rgb_array"``. The vector form renders as
+``SyncVectorEnv`` does, a tuple of one render per sub-env, replaying every sub-env's episodes in
+a rendering single env (with ``rgb_array``, when ``render()`` asks). MuJoCo renders offscreen:
+without a display, set ``MUJOCO_GL=egl`` (or ``osmesa``).
 
 ## Info
 ``latent_code`` (the code decoded, after mapping and clipping), ``clipped``, ``episode_seed``,
@@ -197,7 +198,8 @@ class _LatentProblem:
         """:meth:`evaluate` of ``(n, P)`` policy weights of the decoder's family, as they are."""
         if self.task_ids is None:
             raise ValueError(f"{self.own_id} is not a catalogue task: only a loop over the env scores codes")
-        return evaluate(self.task_ids, params, policy=self.decoder.family, episodes=episodes or self.episodes,
+        episodes = self.episodes if episodes is None else episodes
+        return evaluate(self.task_ids, params, policy=self.decoder.family, episodes=episodes,
                         seed=np.asarray(seeds, dtype=np.int64), max_steps=max_steps, progress=False, device=device)
 
     def codes(self, actions: Any, batch: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,8 @@ dataset bounds averaged over their seeds.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import zipfile
 from collections.abc import Mapping
@@ -83,23 +85,35 @@ def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
     return float("nan") if span <= 0 else (ub_latent - lb_dataset) / span
 
 
+#: the entry of a returns cache that names the dataset and episode seed of its returns
+_CACHE_KEY = "_dataset"
+
+
 def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None,
                     cache: str | os.PathLike | None = None, device: Device = "cpu") -> dict[str, np.ndarray]:
     """One-episode return of every kept policy of ``dataset``, per task of its family.
 
-    ``cache``: an ``.npz`` file that holds them — read when it exists (and checked to fit the
-    dataset), else computed and written there atomically. ``device``: where the policy forward
+    ``cache``: an ``.npz`` file that holds them — read when it exists (and checked to be this
+    dataset's, on episode seed ``seed``: its recipe and kept policies are recorded beside the
+    returns), else computed and written there atomically. ``device``: where the policy forward
     runs (see :func:`latent_envs.evaluate`).
     """
     device = resolve_device(device)
     tasks = list(dataset.family.task_ids)
     path = Path(cache) if cache is not None else None
+    key = json.dumps({"family": dataset.family.to_json(), "size": dataset.size, "seed": dataset.seed,
+                      "n": dataset.n, "keep": dataset.keep, "k": dataset.k, "episode_seed": seed,
+                      "kept": hashlib.sha256(np.ascontiguousarray(dataset.indices, np.int64)).hexdigest()},
+                     sort_keys=True)
     if path is not None and path.exists():
         try:
             with np.load(path, allow_pickle=False) as f:
                 found = {k: f[k] for k in f.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
             raise ValueError(f"{path}: not a readable returns cache ({error})") from None
+        if str(found.pop(_CACHE_KEY, "")) != key:
+            raise ValueError(f"{path} holds the returns of another dataset or episode seed than {dataset!r} on "
+                             f"seed {seed}: remove it, or pass another cache")
         if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
             raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
         return found
@@ -109,7 +123,7 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
     if path is not None:
         def write(tmp: str) -> None:
             with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
-                np.savez(f, **result)
+                np.savez(f, **result, **{_CACHE_KEY: np.array(key)})
 
         atomic_write(path, write)
     return result
