@@ -35,10 +35,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
     here, and those of a write in progress are not.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     prefix = f".{path.name}."
-    _remove_stale(path.parent, prefix)
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale(path.parent, prefix)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")  # O_EXCL: never a link
     except OSError as error:
         raise ValueError(f"cannot write {path}: {error.strerror or error}") from None
@@ -46,6 +46,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
         fcntl.flock(fd, fcntl.LOCK_EX)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file normal permissions
+        os.fsync(fd)  # the new contents on disk before the name points at them
         os.replace(tmp, path)
     except (OSError, SafetensorError) as error:  # e.g. a full disk, wherever the writer reports it
         _unlink(tmp)
@@ -79,6 +80,12 @@ def _remove_stale(folder: Path, prefix: str) -> None:
 
 
 def _umask() -> int:
+    """The process's umask: from ``/proc`` where there is one (setting it, even for a moment,
+    would change it for the process's other threads), else set and restored."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
     mask = os.umask(0)
     os.umask(mask)
     return mask

@@ -328,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="Adam learning rate (default: the family's, 1e-4 as the paper for mountaincar, reacher and any "
-        "--env, 1e-3 for hopper, halfcheetah and pointmaze)",
+        "--env, 1e-3 for the other catalogue families)",
     )
     pre.add_argument("--out", required=True, help="output folder, locked while the run writes into it (a partial run "
                      "there is resumed, a finished one left untouched, or trained on to a larger --epochs)")
@@ -394,7 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="optimize runs of tasks x algorithms x seeds on Ray, resumable",
         description="Run latent-envs optimize for every task, algorithm and seed, one Ray task each (a local "
         "Ray, or --address's cluster; the ray extra), each into its own folder <Task>-<search>-seed<seed> of "
-        "--out. Run again, it skips the finished runs and starts the unfinished ones afresh.",
+        "--out (<Task>-<decoder>-<search>-seed<seed> with --decoder). Run again, it skips the finished runs and "
+        "starts the unfinished ones afresh.",
     )
     grd.add_argument("--tasks", nargs="+", required=True, help="latent task ids (plain task ids mean their twins), "
                      "or Gymnasium ids of a --decoder made by pretrain --env")

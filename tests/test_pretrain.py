@@ -6,6 +6,7 @@ whole file runs in well under a minute on two cores.
 """
 
 import json
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -481,6 +482,23 @@ def test_decoder_load_errors(pretrained, tmp_path):
     with pytest.raises(ValueError) as info:
         Decoder.load(copies["weights"])
     assert str(weights) in str(info.value)
+
+
+@pytest.mark.parametrize(("damage", "named"), [
+    (lambda t: {**t, "std": (t["std"] > 0).contiguous()}, "std (BOOL)"),
+    (lambda t: {**t, "std": t["std"].to(torch.float8_e4m3fn)}, "std (F8_E4M3)"),
+    (lambda t: {**t, "mean": t["mean"].to(torch.complex64)}, "mean (C64)"),
+    (lambda t: {**t, "junk": torch.zeros(10_000)}, "junk (not a decoder's)"),
+])
+def test_decoder_weights_of_odd_types_or_extra_tensors_are_refused_by_name(pretrained, tmp_path, damage, named):
+    from safetensors.torch import load_file, save_file
+
+    out, _ = pretrained
+    shutil.copytree(out, tmp_path / "d", ignore=shutil.ignore_patterns("best", "checkpoint.*", "*.npz"))
+    weights = tmp_path / "d" / WEIGHTS
+    save_file(damage(load_file(weights)), weights)
+    with pytest.raises(ValueError, match=re.escape(f"{weights}: {named}: a decoder holds only its network")):
+        Decoder.load(tmp_path / "d")
 
 
 def test_pretrain_resumes_and_refuses_other_arguments(pretrained, tmp_path):

@@ -258,3 +258,18 @@ def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_pa
         atomic_write(path, fail)
     assert path.read_text() == "old" and sorted(tmp_path.iterdir()) == [path]
 
+
+
+def test_an_atomic_write_into_a_folder_that_cannot_be_made_names_the_file(tmp_path):
+    (tmp_path / "f").write_text("")  # a file where the folder would be
+    with pytest.raises(ValueError, match=r"cannot write .*/f/sub/x\.json"):
+        atomic_write(tmp_path / "f" / "sub" / "x.json", lambda tmp: Path(tmp).write_text("{}"))
+
+
+def test_an_atomic_write_gives_the_file_the_permissions_of_the_umask(tmp_path):
+    mask = os.umask(0o027)
+    try:
+        atomic_write(tmp_path / "x.json", lambda tmp: Path(tmp).write_text("{}"))
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o640

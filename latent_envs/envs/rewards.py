@@ -84,22 +84,36 @@ class Feature:
         return _feature(features, self.feature)
 
 
+#: the keys each kind of reward needs, and those it may take
+_REWARD_KEYS = {"goal": (("bonus", "action_cost"), ()), "square": (("feature",), ("min",)),
+                "indicator": (("feature",), ("above", "below", "between")), "feature": (("feature",), ())}
+
+
 def make_reward(spec: Mapping[str, Any]) -> Reward:
-    """Build the vectorized reward function a catalogue entry describes."""
+    """Build the vectorized reward function a catalogue entry describes; a ValueError naming a
+    missing, unknown or malformed key."""
     kind = spec.get("kind")
-    if kind == "goal":
-        return Goal(float(spec["bonus"]), float(spec["action_cost"]))
-    if kind == "square":
-        return Square(spec["feature"], None if spec.get("min") is None else float(spec["min"]))
-    if kind == "indicator":
-        bounds = [key for key in ("above", "below", "between") if key in spec]
-        if len(bounds) != 1:
-            raise ValueError(f"indicator reward needs exactly one of above/below/between, got {dict(spec)}")
-        if "between" in spec:
-            lo, hi = (float(x) for x in spec["between"])
-            return Indicator(spec["feature"], between=(lo, hi))
-        bound = bounds[0]
-        return Indicator(spec["feature"], **{bound: float(spec[bound])})
-    if kind == "feature":
+    if kind not in _REWARD_KEYS:
+        raise ValueError(f"unknown reward kind {kind!r} in {dict(spec)}; known: {', '.join(_REWARD_KEYS)}")
+    needed, optional = _REWARD_KEYS[kind]
+    if set(needed) - set(spec) or set(spec) - {"kind", *needed, *optional}:
+        may = f", and may take {' or '.join(optional)}" if optional else ""
+        raise ValueError(f"a {kind} reward needs {' and '.join(needed)}{may}; got {dict(spec)}")
+    bounds = [key for key in optional if key in spec]
+    if kind == "indicator" and len(bounds) != 1:
+        raise ValueError(f"indicator reward needs exactly one of above/below/between, got {dict(spec)}")
+    try:
+        if not isinstance(spec.get("feature", ""), str):
+            raise TypeError("feature must name a feature")
+        if kind == "goal":
+            return Goal(float(spec["bonus"]), float(spec["action_cost"]))
+        if kind == "square":
+            return Square(spec["feature"], None if spec.get("min") is None else float(spec["min"]))
+        if kind == "indicator":
+            if "between" in spec:
+                lo, hi = (float(x) for x in spec["between"])
+                return Indicator(spec["feature"], between=(lo, hi))
+            return Indicator(spec["feature"], **{bounds[0]: float(spec[bounds[0]])})
         return Feature(spec["feature"])
-    raise ValueError(f"unknown reward kind {kind!r} in {dict(spec)}; known: goal, square, indicator, feature")
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"a malformed {kind} reward ({error}): {dict(spec)}") from None

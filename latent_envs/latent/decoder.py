@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
@@ -34,6 +34,8 @@ FORMAT = "latent-envs-decoder/1"
 BOXES = ("minmax", "tukey", "iqr")
 DEFAULT_BOX = "minmax"
 _STORAGE = {torch.float32: "float32", torch.float16: "float16"}
+#: the safetensors types a decoder's tensors may have
+_FLOATS = ("F16", "F32", "F64")
 
 
 #: the largest latent dimension accepted (from arguments or files)
@@ -202,17 +204,28 @@ class Decoder:
             raise ValueError(f"{card_file}: {error}") from None
         if family.num_params != p:
             raise ValueError(f"{card_file}: card says P = {p}, but {family!r} has {family.num_params} parameters")
-        try:
-            tensors = load_file(weights)  # its header is checked against the file's size: no larger allocation
+        with torch.device("meta"):  # the shapes the card asks for, without allocating them
+            shapes = {f"network.{key}": tuple(v.shape) for key, v in decoder_network(k, p).state_dict().items()}
+        shapes.update(mean=(p,), std=(p,), codes_quantiles=(5, k))
+        try:  # the header first (names, types, shapes), checked against the file's size: nothing allocated yet
+            with safe_open(weights, framework="pt") as f:
+                header = {name: (f.get_slice(name).get_dtype(), tuple(f.get_slice(name).get_shape()))
+                          for name in f.keys()}  # noqa: SIM118 (a safe_open handle is not a mapping)
         except (SafetensorError, OSError, ValueError) as error:
             raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
-        with torch.device("meta"):  # the shapes the card asks for, without allocating them
-            shapes = {f"network.{key}": v.shape for key, v in decoder_network(k, p).state_dict().items()}
-        shapes.update(mean=(p,), std=(p,), codes_quantiles=(5, k))
-        wrong = [name for name, shape in shapes.items() if name not in tensors or tensors[name].shape != shape]
+        wrong = [name for name, shape in shapes.items() if name not in header or header[name][1] != shape]
         if wrong:
             raise ValueError(f"{weights}: weights do not match the card (k = {k}, P = {p}): "
                              f"{', '.join(wrong)} missing or of another shape")
+        odd = [f"{name} ({dtype})" for name, (dtype, _) in header.items() if dtype not in _FLOATS] + sorted(
+            f"{name} (not a decoder's)" for name in set(header) - set(shapes))
+        if odd:
+            raise ValueError(f"{weights}: {', '.join(odd)}: a decoder holds only its network, mean, std and "
+                             "codes_quantiles, as float16, float32 or float64")
+        try:
+            tensors = load_file(weights)
+        except (SafetensorError, OSError, ValueError) as error:
+            raise ValueError(f"{weights}: corrupt or truncated weights ({error})") from None
         network = decoder_network(k, p)
         network.load_state_dict({key.removeprefix("network."): tensors[key] for key in shapes
                                  if key.startswith("network.")})

@@ -10,8 +10,8 @@ activation, whose output is de-standardised back to parameters. The loss is beha
 over a fresh subset of M' = 1000 probe states at every step. Adam, batch 64, 50 epochs,
 ReduceLROnPlateau halving the rate after 15 epochs without improvement of the loss on a 20%
 hold-out. The learning rate is the family's catalogue entry ``autoencoder_lr``: the paper's
-1e-4 for Mountain Car and Reacher, 1e-3 for Hopper and HalfCheetah, whose decoders collapse to
-state-independent actions at 1e-4 (docs/pretraining.md). Every epoch ends with an atomic
+1e-4 for Mountain Car and Reacher, 1e-3 for the other families (Hopper's and HalfCheetah's
+decoders collapse to state-independent actions at 1e-4: docs/pretraining.md). Every epoch ends with an atomic
 checkpoint (:func:`save_checkpoint`: safetensors and JSON, no pickle), so a run resumes where
 it stopped, to as many epochs as asked, and reaches the same decoder as an uninterrupted one.
 """
@@ -31,7 +31,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 
-from .._checks import check_integer, check_number
+from .._checks import MAX_SEED, check_integer, check_number
 from .._io import atomic_write, parse_json
 from ..device import Device, resolve_device
 from ..envs.family import Family, resolve_family
@@ -41,8 +41,8 @@ from ..rollout.policies import MLPPolicyFamily
 from .dataset import PolicyDataset
 from .probes import action_signatures
 
-#: the largest latent dimension, epochs and seed accepted (from arguments or files)
-MAX_EPOCHS, MAX_SEED = 100_000, 2**63
+#: the most epochs accepted (from arguments or files)
+MAX_EPOCHS = 100_000
 
 
 @dataclass(frozen=True)

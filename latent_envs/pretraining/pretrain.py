@@ -37,7 +37,6 @@ from .probes import profile_env
 CHECKPOINT = "checkpoint.safetensors"
 #: an env outside the catalogue: its GymFamily (JSON) and probe states (.npy), measured once per run
 ENV_FILE, PROBES_FILE = "env.json", "probes.npy"
-#: the pickle checkpoint of latent-envs 0.1, never loaded
 
 
 def pretrain(

@@ -31,8 +31,8 @@ _MIN_STD = 1e-3
 
 def probe_states(family: str | Family) -> np.ndarray:
     """``(M, S)`` float32 probe states of a catalogue ``family``, laid out as its catalogue's
-    ``probes`` say (read-only; cached); a family outside the catalogue has those
-    :func:`profile_env` measured."""
+    ``probes`` say (read-only; cached); a ValueError for an env outside the catalogue, whose
+    probe states :func:`profile_env` measures (a run folder's ``probes.npy``)."""
     return resolve_family(family).probe_states()
 
 
