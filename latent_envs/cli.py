@@ -127,8 +127,11 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _evaluation_folders(args: argparse.Namespace) -> tuple[Path | None, Path]:
     """``(the decoder's run folder, or None for a bundled decoder; the folder of the evaluation)``:
     ``--out``, else the run folder, else ``runs/evaluate/<name>`` (the package stays read-only)."""
+    from .latent.decoder import is_bundled
+
     source = Path(args.decoder)
-    folder = (source if source.is_dir() else source.parent) if source.exists() else None
+    named = is_bundled(args.decoder)  # a bundled name, even beside a folder of the same name
+    folder = (source if source.is_dir() else source.parent) if source.exists() and not named else None
     if folder is not None and not _in_package(folder):
         return folder, Path(args.out) if args.out else folder
     return None, Path(args.out) if args.out else Path("runs/evaluate") / (folder.name if folder else args.decoder)

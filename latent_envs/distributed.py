@@ -47,7 +47,7 @@ from ._io import atomic_write, read_json, safe_name, writable_folder
 from .envs.catalogue import TaskSpec, find_task, names_task, user_tasks
 from .envs.family import Family, resolve_family
 from .envs.gym_family import import_gym_packages
-from .latent.decoder import load_decoder
+from .latent.decoder import is_bundled, load_decoder
 from .optim.optimize import EVAL_SEED, OUTPUTS, latent_ids, optimize, resolve_settings
 from .optim.settings import ALGOS, REFINE, SETTINGS, SearchSettings, changed_settings
 from .pretraining.dataset import SIGNATURE_BLOCK, PolicyDataset, check_recipe, policy_signatures, select_novel
@@ -504,7 +504,8 @@ def _run_settings(run: GridRun) -> SearchSettings:
 
 def _absolute(decoder: str | None) -> str | None:
     """A decoder path made absolute (workers may start elsewhere); a bundled name as it is."""
-    return str(Path(decoder).resolve()) if decoder is not None and Path(decoder).exists() else decoder
+    return str(Path(decoder).resolve()) if decoder is not None and not is_bundled(decoder) and Path(
+        decoder).exists() else decoder
 
 
 def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[TaskSpec, ...] = (),

@@ -169,6 +169,9 @@ def test_a_bundled_name_means_the_bundled_decoder_whatever_the_working_folder_ho
     assert not np.array_equal(latent_envs.load_decoder(f"./{name}").decode(z), bundled)
     clone = pickle.loads(pickle.dumps(gym.make(LATENT_MOUNTAIN_CAR)))  # reloaded by name here
     np.testing.assert_array_equal(clone.unwrapped.decoder.decode(z), bundled)
+    from latent_envs.distributed import _absolute
+
+    assert _absolute(name) == name and _absolute(f"./{name}") == str(tmp_path / name)  # what a grid's workers get
 
 
 def test_a_task_spec_that_is_not_the_catalogues_does_not_pickle():

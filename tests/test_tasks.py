@@ -651,3 +651,36 @@ def test_every_catalogue_termination_names_a_boolean_feature(family):
     entry = load_family(family)
     ends = {task.terminates_when for task in entry.tasks.values()} - {None}
     assert ends <= set(entry.boolean_features()) <= set(entry.feature_names())
+
+
+CATALOGUE_DAMAGE = {
+    "an unknown family key": (lambda r: r.update(max_episode_stpes=3),
+                              r"the file: unknown keys \['max_episode_stpes'\]"),
+    "an unknown task key": (lambda r: r["tasks"]["HopperJump-v0"].update(terminate_when="unhealthy"),
+                            r"task HopperJump-v0: unknown keys \['terminate_when'\]"),
+    "an unknown reward kind": (lambda r: r["tasks"]["HopperJump-v0"].update(reward={"kind": "nope"}),
+                               "task HopperJump-v0: unknown reward kind 'nope'"),
+    "names shorter than the bounds": (lambda r: r["observation_bounds"].update(names=["a"]),
+                                      "observation bounds must be lists of one length"),
+    "a module outside the package": (lambda r: r.update(module="os"),
+                                     "module must name a module of latent_envs.envs, got 'os'"),
+    "an unknown probes key": (lambda r: r["probes"].update(extra=1), r"probes: unknown keys \['extra'\]"),
+    "a missing task key": (lambda r: r["tasks"]["HopperJump-v0"].pop("description"),
+                           r"task HopperJump-v0: missing keys \['description'\]"),
+}
+
+
+@pytest.mark.parametrize("damage", CATALOGUE_DAMAGE, ids=list(CATALOGUE_DAMAGE))
+def test_a_malformed_catalogue_file_is_refused_naming_the_file_and_key(damage):
+    import copy
+    import json
+    from importlib import resources
+
+    from latent_envs.envs.catalogue import family_from_json
+
+    raw = json.loads(resources.files("latent_envs.tasks").joinpath("hopper.json").read_text())
+    assert family_from_json(copy.deepcopy(raw)).name == "hopper"
+    change, message = CATALOGUE_DAMAGE[damage]
+    change(raw)
+    with pytest.raises(ValueError, match=rf"^tasks/hopper\.json: {message}"):
+        family_from_json(raw)

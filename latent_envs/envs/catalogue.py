@@ -28,6 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .rewards import make_reward
 from .wrappers import act_in_unit_box
 
 NAMESPACE = "latent_envs"
@@ -219,11 +220,31 @@ def _freeze(array: list[float]) -> np.ndarray:
     return out
 
 
-def _probes(family: str, raw: Mapping[str, Any]) -> ProbeSpec:
+def _probes(raw: Mapping[str, Any]) -> ProbeSpec:
+    _known("probes", raw, _PROBE_KEYS)
     probes = ProbeSpec(**raw)
-    if probes.kind not in ("grid", "uniform") or probes.count < 1:
-        raise ValueError(f"tasks/{family}.json: probes must be a 'grid' or 'uniform' kind with count >= 1, got {raw}")
+    if probes.kind not in ("grid", "uniform") or not isinstance(probes.count, int) or probes.count < 1:
+        raise ValueError(f"probes must be a 'grid' or 'uniform' kind with an integer count >= 1, got {raw}")
     return probes
+
+
+#: the keys of a catalogue file, of its tasks, of its observation bounds and of its probes
+_FAMILY_KEYS = ("family", "title", "module", "base_env", "max_episode_steps", "observation_bounds", "action_dim",
+                "probes", "engine_chunk", "pgpe", "search", "policy_sizes", "latent_decoder", "autoencoder_lr",
+                "parameters", "tasks")
+_TASK_KEYS = ("description", "reward", "terminates_when", "reward_threshold", "search")
+_BOUNDS_KEYS, _PROBE_KEYS = ("low", "high", "names"), ("kind", "count", "seed")
+#: the package that holds the families' modules: the only one a catalogue file may name
+_MODULES = "latent_envs.envs."
+
+
+def _known(where: str, raw: Mapping[str, Any], keys: tuple[str, ...]) -> None:
+    """A ValueError naming the keys of ``raw`` (found at ``where``) that are not ``keys``."""
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"{where} must be an object, got {raw!r}")
+    unknown = sorted(map(str, set(raw) - set(keys)))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; known: {', '.join(keys)}")
 
 
 @functools.cache
@@ -236,19 +257,34 @@ def load_family(name: str) -> FamilySpec:
 
 def family_from_json(raw: Mapping[str, Any]) -> FamilySpec:
     """A :class:`FamilySpec` from the contents of a catalogue file ``tasks/<name>.json``; a
-    ValueError naming the file and the key if one is missing."""
-    name = raw.get("family", "?")
+    ValueError naming the file and the key if one is missing, unknown or malformed."""
+    name = raw.get("family", "?") if isinstance(raw, Mapping) else "?"
     try:
+        _known("the file", raw, _FAMILY_KEYS)
         return _family(name, raw)
     except KeyError as error:
         raise ValueError(f"tasks/{name}.json: missing key {error}") from None
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"tasks/{name}.json: {error}") from None
 
 
 def _family(name: str, raw: Mapping[str, Any]) -> FamilySpec:
     bounds = raw["observation_bounds"]
+    _known("observation_bounds", bounds, _BOUNDS_KEYS)
     low, high = _freeze(bounds["low"]), _freeze(bounds["high"])
-    if low.shape != high.shape or not np.all(high > low):
-        raise ValueError(f"tasks/{name}.json: observation bounds must have equal length and high > low")
+    if low.ndim != 1 or low.shape != high.shape or len(bounds["names"]) != len(low) or not np.all(high > low):
+        raise ValueError("observation bounds must be lists of one length, low, high and names, with high > low")
+    if not isinstance(raw["module"], str) or not raw["module"].startswith(_MODULES):
+        raise ValueError(f"module must name a module of {_MODULES.rstrip('.')}, got {raw['module']!r}")
+    for task_id, entry in raw["tasks"].items():
+        _known(f"task {task_id}", entry, _TASK_KEYS)
+        missing = sorted({"description", "reward", "terminates_when"} - set(entry))
+        if missing:
+            raise ValueError(f"task {task_id}: missing keys {missing}")
+        try:
+            make_reward(entry["reward"])
+        except ValueError as error:
+            raise ValueError(f"task {task_id}: {error}") from None
     tasks = {
         task_id: TaskSpec(
             id=task_id,
@@ -271,7 +307,7 @@ def _family(name: str, raw: Mapping[str, Any]) -> FamilySpec:
         observation_high=high,
         observation_names=tuple(bounds["names"]),
         action_dim=int(raw["action_dim"]),
-        probes=_probes(name, raw["probes"]),
+        probes=_probes(raw["probes"]),
         engine_chunk=int(raw["engine_chunk"]),
         pgpe=MappingProxyType(dict(raw["pgpe"])),
         search=MappingProxyType(dict(raw["search"])),

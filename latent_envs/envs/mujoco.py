@@ -236,7 +236,7 @@ class MujocoSimulator(Simulator):
         slots = np.arange(self.capacity)[slots]
         self._batch.reset(ids=slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
         qpos, qvel, data = self._fields["qpos"], self._fields["qvel"], self._env.data
-        for slot, seed in zip(slots, seeds, strict=False):
+        for slot, seed in zip(slots, seeds, strict=True):
             self._env.reset(seed=int(seed))
             qpos[slot], qvel[slot] = data.qpos, data.qvel
         if self.env_cls.derived_fields:

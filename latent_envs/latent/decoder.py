@@ -263,6 +263,12 @@ def list_pretrained() -> list[str]:
     return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
 
 
+def is_bundled(decoder: object) -> bool:
+    """Whether ``decoder`` is the name of a bundled decoder (a string without a path separator)."""
+    return (isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and decoder not in ("", ".", "..")
+            and resources.files(BUNDLE).joinpath(decoder, CARD).is_file())
+
+
 def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     """A :class:`Decoder` from a bundled name (see :func:`list_pretrained`) or a path (a
     ``pretrain`` output folder or one of its decoder files); a ``Decoder`` is returned as is.
@@ -273,13 +279,10 @@ def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
     if not isinstance(decoder, (str, os.PathLike)):
         raise TypeError(f"decoder must be a bundled name, a path or a Decoder, not {type(decoder).__name__} "
                         f"({decoder!r}); bundled: {', '.join(list_pretrained())}")
-    if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder:
-        bundled = resources.files(BUNDLE).joinpath(decoder)
-        if bundled.joinpath(CARD).is_file():
-            with resources.as_file(bundled) as folder:
-                return Decoder.load(folder)
-        if not Path(decoder).exists():
-            raise ValueError(
-                f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) nor a path"
-            )
+    if is_bundled(decoder):
+        with resources.as_file(resources.files(BUNDLE).joinpath(decoder)) as folder:
+            return Decoder.load(folder)
+    if isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and not Path(decoder).exists():
+        raise ValueError(f"unknown decoder {decoder!r}: neither a bundled name ({', '.join(list_pretrained())}) "
+                         "nor a path")
     return Decoder.load(decoder)

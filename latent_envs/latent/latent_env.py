@@ -75,7 +75,6 @@ from __future__ import annotations
 import copy
 import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -93,7 +92,7 @@ from ..envs.catalogue import find_task, names_task
 from ..envs.gym_family import import_env_module
 from ..rollout.engine import Evaluation, evaluate
 from ..rollout.policies import play_episode
-from .decoder import Decoder, list_pretrained, load_decoder
+from .decoder import Decoder, is_bundled, load_decoder
 
 DecoderLike = Decoder | str | os.PathLike
 _OBS = np.zeros(1, dtype=np.float32)
@@ -112,8 +111,7 @@ os.register_at_fork(after_in_child=_single_threaded_torch)
 
 def _decoder(decoder: DecoderLike) -> tuple[Decoder, str | None]:
     """The decoder ``decoder`` names, and its bundled name if it is one (it then pickles by name)."""
-    named = isinstance(decoder, str) and decoder in list_pretrained() and not Path(decoder).exists()
-    return load_decoder(decoder), (decoder if named else None)
+    return load_decoder(decoder), (decoder if is_bundled(decoder) else None)
 
 
 def _check_twin(env: Any, twin_of: str | None) -> None:

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .._checks import check_integer, check_memory
+from .._checks import MAX_SEED, check_integer, check_memory
 from .._io import read_rows
 from ..device import Device, resolve_device
 from ..envs.base import Simulator, Task
@@ -45,7 +45,6 @@ _CHUNK_BYTES = 512 * 2**20  # parameter bytes of one chunk, at most
 _BLOCK_BYTES = 32 * 2**20  # parameter bytes read from the input at a time
 _EPISODES_PER_THREAD = 64  # MuJoCo episodes per simulation thread, at least
 _FORWARD_WORK_PER_THREAD = 2**20  # policy parameters x episodes per policy-forward thread, at least
-_MAX_SEED = 2**63 - 1
 
 
 class _ByTask(dict):
@@ -231,7 +230,7 @@ def episode_seeds(seed: int | Sequence[int] | np.ndarray, n: int, episodes: int)
         if first.shape != (n,) or first.dtype.kind not in "iu" or (first < 0).any():
             raise ValueError(wrong)
         last = int(first.max()) + episodes - 1
-    if last > _MAX_SEED:
+    if last >= MAX_SEED:
         raise ValueError(f"seed {seed!r} is too large: its episode seeds would run to {last}, above 2**63 - 1")
     if np.ndim(first) == 0:
         return first + np.arange(n * episodes, dtype=np.int64).reshape(n, episodes)

@@ -166,7 +166,9 @@ class MLPPolicyFamily:
 class PolicyModule(torch.nn.Module):
     """A single policy as a module: ``(S,)`` or ``(M, S)`` observations to ``(A,)`` or ``(M, A)``.
 
-    It calls :meth:`MLPPolicyFamily.actions`, so its actions equal the engine's bit for bit.
+    It calls :meth:`MLPPolicyFamily.actions`, so its action at one observation equals the
+    engine's bit for bit (the engine acts at one state per policy; ``(M, S)`` observations of a
+    low-dimensional family go through another product, which rounds differently).
     """
 
     def __init__(self, family: MLPPolicyFamily, params: np.ndarray | torch.Tensor):
