@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ._checks import MAX_SEED, check_integer
+from ._checks import MAX_SEED, check_integer, check_memory
 from ._io import atomic_write, read_json, safe_name, writable_folder
 from .envs.catalogue import TaskSpec, find_task, names_task, user_tasks
 from .envs.family import Family, resolve_family
@@ -286,9 +286,10 @@ def generate_dataset_sharded(
     fam = policy_family(family, size)
     if shards is not None:
         check_integer("shards", shards)
+    row_bytes = 4 * len(probe_states(family)) * fam.action_dim
+    check_memory(f"the action signatures of {n:,} policies", n * row_bytes)  # before Ray starts
     ray = connect(address, num_cpus)
     start = time.perf_counter()
-    row_bytes = 4 * len(probe_states(family)) * fam.action_dim
     bounds = _shard_bounds(n, shards, row_bytes, ray, unit=SIGNATURE_BLOCK)  # the blocks of generate_dataset
     shard = _remote(_signature_shard)
     refs = [shard.remote(family, size, seed, a, b) for a, b in itertools.pairwise(bounds)]

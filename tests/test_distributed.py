@@ -115,6 +115,14 @@ def mtimes(folder: Path) -> dict[str, float]:
 TINY = {"generations": 2, "final_episodes": 2, "curve_episodes": 0, "settings": "paper"}
 
 
+def test_a_sharded_dataset_larger_than_memory_is_refused_before_ray_starts(monkeypatch):
+    import latent_envs.distributed as distributed
+
+    monkeypatch.setattr(distributed, "connect", lambda *a, **k: pytest.fail("Ray was asked for"))
+    with pytest.raises(ValueError, match="the action signatures of 1,000,000,000 policies would need .* more than"):
+        generate_dataset_sharded("mountaincar", "medium", n=10**9, seed=0)
+
+
 def test_grid_runs_once_and_skips_finished_runs(tmp_path, capsys):
     out = tmp_path / "grid"
     args = ["grid", "--tasks", "MountainCarStandard-v0", "latent_envs/LatentMountainCarLeft-v0", "--seeds", "0-1",
