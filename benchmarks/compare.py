@@ -601,7 +601,7 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
         "over seeds; within 10% of it where it is negative): the first curve point at or above it, median over " \
         "seeds, a run that never gets there counted as never (runs reaching it in brackets).\n\n" + \
         "\n".join(fastest) + "\n"
-    (folder / "table.md").write_text(text)
+    atomic_write(folder / "table.md", lambda tmp: Path(tmp).write_text(text))
     print(text)
 
 

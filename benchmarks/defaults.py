@@ -39,17 +39,22 @@ SLACK = 0.05  #: elsewhere, a run must come this close to them
 TOP = 5  #: grid codes scored again for the ceiling
 
 
-def ceiling(task: str, decoder: str | None, cache: Path) -> float:
+def ceiling(task: str, decoder: str | None, cache: Path, compute: bool = True) -> float | None:
     """The best 100-episode mean return of the decoder grid's :data:`TOP` best single-episode codes.
 
     The grid is rolled out once for every task of the decoder's family (one batched evaluation
-    scores them all); each task's ceiling is cached beside ``cache``, as ``ceiling-<Task>.json``.
+    scores them all); each task's ceiling is cached beside ``cache``, as ``ceiling-<Task>.json``,
+    with the decoder it is of (a cache of another decoder is computed again); None if it is not
+    cached and not ``compute``.
     """
-    if cache.exists():
-        return json.loads(cache.read_text())["ceiling"]
     catalogue = decoder is None
+    named = gym.spec(task).kwargs["decoder"] if catalogue else decoder
+    if cache.exists() and json.loads(cache.read_text()).get("decoder") == named:
+        return json.loads(cache.read_text())["ceiling"]
+    if not compute:
+        return None
     if catalogue:
-        decoder, task = gym.spec(task).kwargs["decoder"], latent_envs.find_task(gym.spec(task).kwargs["env"]).id
+        decoder, task = named, latent_envs.find_task(gym.spec(task).kwargs["env"]).id
     dec = latent_envs.load_decoder(decoder)
     tasks = list(dec.card["recovery"]["bounds"]) if catalogue else [task]
     box, seed = dec.card["recovery"]["box"], dec.card["recovery"]["episode_seed"]  # the recovery's grid and episodes
@@ -60,7 +65,7 @@ def ceiling(task: str, decoder: str | None, cache: Path) -> float:
         value = float(latent_envs.evaluate(name, dec.decode(best), policy=dec.family, episodes=100,
                                            seed=EVAL_SEED).returns[name].mean(axis=1).max())
         path = cache.with_name(f"ceiling-Latent{name.removesuffix('-v0')}.json") if catalogue else cache
-        atomic_write(path, lambda tmp, v=value: Path(tmp).write_text(json.dumps({"ceiling": v})))
+        atomic_write(path, lambda tmp, v=value: Path(tmp).write_text(json.dumps({"ceiling": v, "decoder": named})))
     return json.loads(cache.read_text())["ceiling"]
 
 
@@ -104,7 +109,8 @@ def main() -> None:
         name = task.removeprefix("latent_envs/").removesuffix("-v0")
         cache = Path(args.out) / f"ceiling-{name}.json"  # the decoder's, whatever the search
         compute = not (args.table or args.no_ceiling)
-        top = (ceiling(task, args.decoder, cache) - lb) / (ub - lb) if cache.exists() or compute else None
+        best = ceiling(task, args.decoder, cache, compute)
+        top = (best - lb) / (ub - lb) if best is not None else None
         shown_top = f"{top:.2f}" if top is not None else "-"
         held = top if top is not None else recovery
         target = TARGET if held >= TARGET else held - SLACK

@@ -48,7 +48,7 @@ def main() -> None:
         for decoder in args.decoders:
             finals, steps = [], []
             for seed in args.seeds:
-                run = optimize(f"latent_envs/Latent{args.task}", decoder, "pgpe", seed=seed,
+                run = optimize(f"latent_envs/Latent{args.task}", decoder, seed=seed, settings="paper",
                                out=Path(scratch) / f"{len(results)}-{seed}", curve_episodes=0, progress=False)
                 finals.append(float(np.mean(run.final_returns)))
                 steps.append(int(run.env_steps))

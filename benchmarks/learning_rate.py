@@ -53,12 +53,12 @@ def run_one(family: str, k: int, lr: float) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     shared = OUT / f"dataset-{family}.npz"
     if shared.exists() and not (out / "dataset.npz").exists():
-        shutil.copy(shared, out / "dataset.npz")
+        atomic_write(out / "dataset.npz", lambda tmp: shutil.copyfile(shared, tmp))
     start = time.perf_counter()
     decoder = pretrain(family, "medium", 10_000, k, 0, out, config=TrainConfig(lr=lr), progress=True)
     train_s = time.perf_counter() - start
     if not shared.exists():
-        shutil.copy(out / "dataset.npz", shared)
+        atomic_write(shared, lambda tmp: shutil.copyfile(out / "dataset.npz", tmp))
     dataset = PolicyDataset.load(out / "dataset.npz")
     scores = dataset_returns(dataset, seed=0, cache=OUT / f"returns-{family}.npz")
     result = evaluate_latent(decoder, dataset, seed=0, dataset_scores=scores, progress=True)
@@ -88,9 +88,12 @@ def main() -> None:
     parser.add_argument("--k", nargs="+", type=int, default=[8])
     parser.add_argument("--lr", nargs="+", type=float, default=[1e-4, 1e-3])
     parser.add_argument("--table", action="store_true", help="print the finished runs only")
+    parser.add_argument("--results", type=Path, default=OUT / "results.json",
+                        help="the runs' results (default %(default)s; the kept ones: "
+                        "benchmarks/results/learning_rate_results.json)")
     args = parser.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    path = OUT / "results.json"
+    path = args.results
     results = json.loads(path.read_text()) if path.exists() else []
     if not args.table:
         for family in args.family:

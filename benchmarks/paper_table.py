@@ -46,6 +46,7 @@ def run_one(out: Path, k: int, seed: int, epochs: int, keep: float, lr: float) -
         "seed": seed,
         "keep": keep,
         "lr": lr,
+        "epochs": epochs,
         "timings_s": dict(decoder.card["timings_s"]),
         "pipeline_wall_s": wall,
         "history": decoder.card["history"],
@@ -107,8 +108,10 @@ def main() -> None:
     root = Path(args.out or f"runs/paper-lr{args.lr:g}")
     store = root / "results.json"
     results = json.loads(store.read_text()) if store.exists() else []
-    for name, before in (("keep", 0.9), ("lr", 1e-4)):  # entries written before the option had this value
-        other = {r.get(name, before) for r in results} - {getattr(args, name)}
+    # an entry older than a field ran at ``before`` (epochs: as many as its history has)
+    for name, before in (("keep", 0.9), ("lr", 1e-4), ("epochs", None)):
+        other = {r.get(name, len(r["history"]) if name == "epochs" else before) for r in results} - {
+            getattr(args, name)}
         if other:
             parser.error(
                 f"{store} holds runs with {name}={sorted(other)}, not {getattr(args, name)}: use another --out"

@@ -46,7 +46,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
         fcntl.flock(fd, fcntl.LOCK_EX)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file normal permissions
-        os.fsync(fd)  # the new contents on disk before the name points at them
+        with contextlib.suppress(OSError):  # some filesystems (FUSE, 9p) cannot fsync
+            os.fsync(fd)  # the new contents on disk before the name points at them
         os.replace(tmp, path)
     except (OSError, SafetensorError) as error:  # e.g. a full disk, wherever the writer reports it
         _unlink(tmp)

@@ -102,7 +102,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     decoder = load_decoder(args.decoder)
     folder, out = _evaluation_folders(args)
-    data_path = Path(args.dataset) if args.dataset else _recipe_path(folder or out)
+    data_path = Path(args.dataset) if args.dataset else _recipe_path(folder) if folder else out / "dataset.npz"
     if not data_path.exists() and (args.dataset or folder is not None):
         raise ValueError(f"no dataset recipe at {data_path}: pass --dataset (recovery needs the dataset's returns)")
     plots = Path(args.plots) if args.plots else out / "plots"

@@ -43,7 +43,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ._checks import MAX_SEED, check_integer, check_memory
-from ._io import atomic_write, read_json, safe_name, writable_folder
+from ._io import atomic_write, read_json, run_lock, safe_name, writable_folder
 from .envs.catalogue import TaskSpec, find_task, names_task, user_tasks
 from .envs.family import Family, resolve_family
 from .envs.gym_family import import_gym_packages
@@ -435,13 +435,14 @@ def run_grid(
         RunOutcome(run, folder, "skipped", _summary(folder)) if done else None
         for run, folder, done in zip(runs, folders, finished, strict=True)]
     todo = [i for i, done in enumerate(finished) if not done]
-    if todo:
-        ray = connect(address, num_cpus)
-        for i in todo:  # the settings first: a folder without all the outputs beside them is unfinished
+    for i in todo:  # the settings first: a folder without all the outputs beside them is unfinished
+        with run_lock(folders[i]):  # a ValueError if another process runs there
             for name in OUTPUTS:  # what ran there before, unfinished or (with overwrite) another run
                 (folders[i] / name).unlink(missing_ok=True)
             spec = json.dumps(asdict(runs[i]), indent=2) + "\n"
             atomic_write(folders[i] / RUN_SPEC, lambda tmp, spec=spec: Path(tmp).write_text(spec))
+    if todo:
+        ray = connect(address, num_cpus)
         task = _remote(_optimize_run)
         ids = {runs[i].env_id for i in todo}  # the user's tasks that run travel by value and register in the workers
         user = tuple(t for t in user_tasks() if t.latent_env_id in ids)

@@ -137,7 +137,7 @@ def build(spec: Spec, force: bool = False) -> None:
         None,
     )
     if sibling is not None and not (run / "dataset.npz").exists():
-        shutil.copy(sibling, run / "dataset.npz")
+        atomic_write(run / "dataset.npz", lambda tmp: shutil.copyfile(sibling, tmp))
     start = time.perf_counter()
     pretrain(spec.family, spec.size, spec.n, spec.latent_dim, spec.seed, run, config=TrainConfig(lr=spec.lr))
     print(f"{spec.name}: trained ({time.perf_counter() - start:.0f} s this run)", flush=True)

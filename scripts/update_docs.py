@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from latent_envs._io import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = re.compile(
     r"(<!-- (?P<name>[\w-]+) table: (?P<command>.+?) -->\n)(?P<body>.*?)(<!-- /(?P=name) table -->)", re.S
@@ -30,6 +32,8 @@ def render(command: str) -> str:
     if run.returncode:
         sys.exit(f"{command} failed:\n{run.stderr}")
     out = run.stdout.strip()
+    if out.startswith("|") and len(out.splitlines()) <= 2:
+        sys.exit(f"{command} printed a table without rows: are its results there?")
     return out if out.startswith("|") else f"```\n{out}\n```"
 
 
@@ -46,7 +50,7 @@ def main() -> None:
 
         new = BLOCK.sub(fill, text)
         if new != text:
-            path.write_text(new)
+            atomic_write(path, lambda tmp, new=new: Path(tmp).write_text(new))
             print(f"updated {path.relative_to(ROOT)}")
 
 

@@ -15,7 +15,7 @@ from latent_envs.cli import main
 
 ray = pytest.importorskip("ray")
 
-from latent_envs._io import LOCK_NAME  # noqa: E402
+from latent_envs._io import LOCK_NAME, run_lock  # noqa: E402
 from latent_envs.distributed import (  # noqa: E402
     RUN_SPEC,
     GridRun,
@@ -186,6 +186,16 @@ def test_an_overwritten_run_stopped_before_it_starts_is_not_taken_for_the_old_on
     monkeypatch.undo()
     outcomes = run_grid(other, out, progress=False)
     assert [o.status for o in outcomes] == ["finished"] and outcomes[0].summary["final_episodes"] == 3
+
+
+def test_a_grid_leaves_a_run_another_process_holds_untouched(tmp_path):
+    out, runs = tmp_path / "grid", grid(["MountainCarStandard-v0"], seeds=[0], **TINY)
+    assert [o.status for o in run_grid(runs, out, progress=False)] == ["finished"]
+    folder, other = out / runs[0].name, grid(["MountainCarStandard-v0"], seeds=[0], **{**TINY, "final_episodes": 3})
+    with run_lock(folder), pytest.raises(ValueError, match="is in use by another latent-envs process"):
+        before = mtimes(out)  # the lock file's own time set
+        run_grid(other, out, progress=False, overwrite=True)
+    assert mtimes(out) == before and all((folder / name).exists() for name in OUTPUTS)
 
 
 def test_damaged_grid_records_are_named_or_run_again(tmp_path):

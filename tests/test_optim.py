@@ -668,3 +668,14 @@ def test_a_refined_search_runs_from_the_cli_and_a_grid_within_its_budget(tmp_pat
     assert run.name == "ReacherSpeed-default-refine-weights-seed0"
     with pytest.raises(ValueError, match="unknown refinement 'biases'"):
         GridRun("ReacherSpeed-v0", refine="biases")
+
+
+def test_changed_settings_name_every_setting_that_differs_or_was_dropped():
+    from latent_envs.optim.settings import changed_settings
+
+    assert changed_settings({"learning_rate": 1e-4, "use_sde": True}, {"learning_rate": 1e-4}) == [
+        "use_sde True -> (none)"]
+    assert changed_settings({"popsize": 8}, {"popsize": 10}) == ["popsize 8 -> 10"]
+    now = dataclasses.asdict(SearchSettings())
+    assert changed_settings({}, now) == []  # a record older than every setting: each at its default
+    assert changed_settings({k: v for k, v in now.items() if k != "search_steps"}, now) == []

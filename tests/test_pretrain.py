@@ -578,6 +578,13 @@ def test_dataset_returns_cache_is_written_then_read_and_checked(tmp_path, monkey
                         (replace(dataset, seed=1), 0)):  # other policies of as many, another episode seed
         with pytest.raises(ValueError, match="holds the returns of another dataset or episode seed"):
             dataset_returns(other, seed=seed, cache=cache)
+    monkeypatch.undo()
+    np.savez(cache, **first)  # a cache that does not record its dataset: computed again, and rewritten
+    numpy_fields = replace(dataset, seed=np.int64(0), k=np.int64(15))
+    for t, returns in dataset_returns(numpy_fields, cache=cache).items():
+        np.testing.assert_array_equal(returns, first[t])
+    with np.load(cache) as f:
+        assert "_dataset" in f.files
 
 
 def test_evaluate_latent_and_plots(tmp_path):

@@ -266,10 +266,12 @@ def test_an_atomic_write_into_a_folder_that_cannot_be_made_names_the_file(tmp_pa
         atomic_write(tmp_path / "f" / "sub" / "x.json", lambda tmp: Path(tmp).write_text("{}"))
 
 
-def test_an_atomic_write_gives_the_file_the_permissions_of_the_umask(tmp_path):
+def test_an_atomic_write_gives_the_file_the_umasks_permissions_without_changing_it(tmp_path, monkeypatch):
     mask = os.umask(0o027)
     try:
-        atomic_write(tmp_path / "x.json", lambda tmp: Path(tmp).write_text("{}"))
+        with monkeypatch.context() as patch:  # another thread would create its files under a changed umask
+            patch.setattr(os, "umask", lambda *_: pytest.fail("the umask was changed"))
+            atomic_write(tmp_path / "x.json", lambda tmp: Path(tmp).write_text("{}"))
     finally:
         os.umask(mask)
     assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o640

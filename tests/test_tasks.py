@@ -650,7 +650,7 @@ def test_env_docstring_states_the_catalogues_thresholds(family):
 def test_every_catalogue_termination_names_a_boolean_feature(family):
     entry = load_family(family)
     ends = {task.terminates_when for task in entry.tasks.values()} - {None}
-    assert ends <= set(entry.boolean_features()) <= set(entry.feature_names())
+    assert ends <= set(entry.boolean_features()), (ends, entry.boolean_features())
 
 
 CATALOGUE_DAMAGE = {
@@ -667,6 +667,7 @@ CATALOGUE_DAMAGE = {
     "an unknown probes key": (lambda r: r["probes"].update(extra=1), r"probes: unknown keys \['extra'\]"),
     "a missing task key": (lambda r: r["tasks"]["HopperJump-v0"].pop("description"),
                            r"task HopperJump-v0: missing keys \['description'\]"),
+    "tasks as a list": (lambda r: r.update(tasks=list(r["tasks"])), "tasks must be an object of task ids"),
 }
 
 

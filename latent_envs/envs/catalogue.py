@@ -276,6 +276,8 @@ def _family(name: str, raw: Mapping[str, Any]) -> FamilySpec:
         raise ValueError("observation bounds must be lists of one length, low, high and names, with high > low")
     if not isinstance(raw["module"], str) or not raw["module"].startswith(_MODULES):
         raise ValueError(f"module must name a module of {_MODULES.rstrip('.')}, got {raw['module']!r}")
+    if not isinstance(raw["tasks"], Mapping) or not raw["tasks"]:
+        raise ValueError(f"tasks must be an object of task ids, got {raw['tasks']!r}")
     for task_id, entry in raw["tasks"].items():
         _known(f"task {task_id}", entry, _TASK_KEYS)
         missing = sorted({"description", "reward", "terminates_when"} - set(entry))

@@ -51,7 +51,7 @@ from .catalogue import TaskSpec, find_task, user_tasks
 from .rewards import Features
 from .wrappers import Flattened, act_in_unit_box
 
-#: policy sizes of a family outside the catalogue: the paper's MuJoCo sizes
+#: policy sizes of a family outside the catalogue: the paper's Reacher sizes
 POLICY_SIZES: Mapping[str, tuple[int, ...]] = MappingProxyType({"small": (4,), "medium": (64, 64), "large": (400, 300)})
 #: Latent PGPE settings of a family outside the catalogue: the paper's Reacher settings
 PGPE_SETTINGS: Mapping[str, Any] = MappingProxyType(

@@ -265,8 +265,7 @@ def list_pretrained() -> list[str]:
 
 def is_bundled(decoder: object) -> bool:
     """Whether ``decoder`` is the name of a bundled decoder (a string without a path separator)."""
-    return (isinstance(decoder, str) and os.sep not in decoder and "/" not in decoder and decoder not in ("", ".", "..")
-            and resources.files(BUNDLE).joinpath(decoder, CARD).is_file())
+    return isinstance(decoder, str) and decoder in list_pretrained()  # the exact name, on any filesystem
 
 
 def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:

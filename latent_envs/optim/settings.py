@@ -159,10 +159,13 @@ class SearchSettings:
 
 def changed_settings(ran: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
     """``"name old -> new"`` for each setting that differs between the recorded ``ran`` and ``now``
-    (both as :func:`dataclasses.asdict` gives them); a setting ``ran`` lacks, recorded before the
-    setting existed, counts as its default."""
+    (both as :func:`dataclasses.asdict` gives them, or any other mapping of settings); a setting
+    ``ran`` lacks, recorded before the setting existed, counts as its default, and one ``now``
+    lacks, since dropped, as a change."""
     defaults = {f.name: f.default for f in dataclasses.fields(SearchSettings)}
-    return [f"{k} {ran.get(k, defaults.get(k))!r} -> {v!r}" for k, v in now.items() if ran.get(k, defaults.get(k)) != v]
+    changed = [f"{k} {ran.get(k, defaults.get(k))!r} -> {v!r}" for k, v in now.items()
+               if ran.get(k, defaults.get(k)) != v]
+    return changed + [f"{k} {v!r} -> (none)" for k, v in ran.items() if k not in now]
 
 
 class SearchSource(Protocol):

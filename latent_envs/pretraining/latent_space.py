@@ -89,6 +89,14 @@ def recovery(ub_latent: float, lb_dataset: float, ub_dataset: float) -> float:
 _CACHE_KEY = "_dataset"
 
 
+def _cache_key(dataset: PolicyDataset, seed: int) -> str:
+    """What a returns cache records of its returns: the dataset's recipe and kept policies, the episode seed."""
+    kept = hashlib.sha256(np.ascontiguousarray(dataset.indices, np.int64)).hexdigest()
+    return json.dumps({"family": dataset.family.to_json(), "size": str(dataset.size), "seed": int(dataset.seed),
+                       "n": int(dataset.n), "keep": float(dataset.keep), "k": int(dataset.k), "episode_seed": int(seed),
+                       "kept": kept}, sort_keys=True)
+
+
 def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None = None,
                     cache: str | os.PathLike | None = None, device: Device = "cpu") -> dict[str, np.ndarray]:
     """One-episode return of every kept policy of ``dataset``, per task of its family.
@@ -101,22 +109,21 @@ def dataset_returns(dataset: PolicyDataset, seed: int = 0, progress: bool | None
     device = resolve_device(device)
     tasks = list(dataset.family.task_ids)
     path = Path(cache) if cache is not None else None
-    key = json.dumps({"family": dataset.family.to_json(), "size": dataset.size, "seed": dataset.seed,
-                      "n": dataset.n, "keep": dataset.keep, "k": dataset.k, "episode_seed": seed,
-                      "kept": hashlib.sha256(np.ascontiguousarray(dataset.indices, np.int64)).hexdigest()},
-                     sort_keys=True)
+    key = _cache_key(dataset, seed) if path is not None else ""
     if path is not None and path.exists():
         try:
             with np.load(path, allow_pickle=False) as f:
                 found = {k: f[k] for k in f.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
             raise ValueError(f"{path}: not a readable returns cache ({error})") from None
-        if str(found.pop(_CACHE_KEY, "")) != key:
+        recorded = found.pop(_CACHE_KEY, None)
+        if recorded is not None and str(recorded) != key:
             raise ValueError(f"{path} holds the returns of another dataset or episode seed than {dataset!r} on "
                              f"seed {seed}: remove it, or pass another cache")
-        if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
-            raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
-        return found
+        if recorded is not None:  # one without a record of its dataset is computed again, and rewritten
+            if set(found) != set(tasks) or any(len(found[t]) != len(dataset) for t in tasks):
+                raise ValueError(f"{path} does not hold {len(dataset)} returns for each of {', '.join(tasks)}")
+            return found
     data = evaluate(tasks, dataset.params(), policy=dataset.policy_family, seed=seed, progress=progress,
                     device=device)
     result = {t: data.returns[t][:, 0] for t in tasks}
