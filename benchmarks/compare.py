@@ -503,11 +503,12 @@ def run(tasks: list[str], names: list[str], seeds: list[int], out: Path, scale: 
 
 
 # -- the report --------------------------------------------------------------------------------------
-def _load(out: Path, task: str, methods: list[str]) -> dict[str, list[dict]]:
+def _load(out: Path, task: str, methods: list[str], seeds: list[int] | None = None) -> dict[str, list[dict]]:
+    """The finished records of ``methods`` on ``task`` in ``out``, by method (of ``seeds`` only, if given)."""
     runs: dict[str, list[dict]] = {name: [] for name in methods}
     for path in sorted((out / task).glob("*.json")):
         record = json.loads(path.read_text())
-        if record["method"] in runs:
+        if record["method"] in runs and (seeds is None or record["seed"] in seeds):
             runs[record["method"]].append(record)
     return {name: records for name, records in runs.items() if records}
 
@@ -529,9 +530,9 @@ def _median_steps(steps: np.ndarray) -> str:
     return f"{median:,.0f} {reached}" if np.isfinite(median) else f"never {reached}"
 
 
-def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> None:
+def report(out: Path, folder: Path, tasks: list[str], methods: list[str], seeds: list[int] | None = None) -> None:
     """One learning-curve PNG per task and a markdown table of the finished runs of ``methods``
-    (in that order), into ``folder``."""
+    (in that order; of ``seeds`` only, if given: ``--seeds``), into ``folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -540,16 +541,16 @@ def report(out: Path, folder: Path, tasks: list[str], methods: list[str]) -> Non
 
     for task in tasks:
         latent_envs.find_task(task)  # a ValueError naming an unknown task
-    if not any(_load(out, task, methods) for task in tasks):
+    if not any(_load(out, task, methods, seeds) for task in tasks):
         raise SystemExit(f"no finished runs of {', '.join(methods)} in {out}/: nothing to report")
     folder.mkdir(parents=True, exist_ok=True)
     rows = ["| task | method | seeds | final return | env steps | success | runs reaching the threshold: their median "
             "steps | steps to 90% of the best: median (runs reaching it) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
-    ran = [name for name in methods if any(name in _load(out, task, methods) for task in tasks)]
+    ran = [name for name in methods if any(name in _load(out, task, methods, seeds) for task in tasks)]
     fastest = ["| task | 90% of the best final return | " + " | ".join(ran) + " | fastest |",
                "|---|---:|" + "---:|" * len(ran) + "---|"]
     for task in tasks:
-        runs = _load(out, task, methods)
+        runs = _load(out, task, methods, seeds)
         if not runs:
             continue
         target = near_best({name: [np.mean(r["final_returns"]) for r in records] for name, records in runs.items()})
@@ -626,7 +627,7 @@ def main() -> None:
     if args.scale != 1 and not args.report and out == Path(KEPT):
         parser.error(f"--scale {args.scale} needs its own --out: {KEPT} keeps the records at the paper's budgets")
     if args.report:
-        report(out, Path(args.report), tasks, args.methods)
+        report(out, Path(args.report), tasks, args.methods, parse_seeds(args.seeds))
     else:
         run(tasks, args.methods, parse_seeds(args.seeds), out, args.scale, args.address, args.num_cpus)
 

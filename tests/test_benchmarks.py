@@ -50,6 +50,8 @@ def test_the_report_draws_the_finished_runs_and_refuses_none(compare, tmp_path):
     assert compare.steps_to([{"curve": [[10, 1.0]]}], 4.0)[0] == np.inf
     assert compare.near_best({"a": [100.0], "b": [50.0]}) == 90.0 and compare.near_best({"a": [-50.0]}) == -55.0
     assert (tmp_path / "report" / f"{TASK.removesuffix('-v0')}.png").stat().st_size > 0
+    compare.report(tmp_path / "runs", tmp_path / "one", [TASK], ["parameter-pgpe"], seeds=[1])
+    assert f"| `{TASK}` | parameter-pgpe | 1 |" in (tmp_path / "one" / "table.md").read_text()
     with pytest.raises(SystemExit, match="no finished runs of sac"):
         compare.report(tmp_path / "runs", tmp_path / "empty", [TASK], ["sac"])
     assert not (tmp_path / "empty").exists()
