@@ -354,8 +354,12 @@ def test_a_grid_stopped_by_a_signal_shuts_its_local_ray_down(tmp_path, sig):
         preexec_fn=_default_sigint)
     try:
         deadline = time.monotonic() + 60
+        def held_by_a_worker(folder: Path) -> bool:  # the driver locks each folder too, before Ray starts
+            lock = folder / LOCK_NAME
+            return lock.exists() and lock.read_text().strip() not in ("", str(proc.pid))
+
         while len(list(out.glob(f"*/{RUN_SPEC}"))) < 2 or not any(  # Ray is up and its workers hold the runs
-                (p / LOCK_NAME).exists() and (p / LOCK_NAME).stat().st_size for p in out.iterdir()):
+                held_by_a_worker(p) for p in out.iterdir()):
             assert proc.poll() is None and time.monotonic() < deadline, "the grid ended or stalled"
             time.sleep(0.1)
         ray_processes = descendants(proc.pid)
