@@ -506,8 +506,9 @@ def _run_settings(run: GridRun) -> SearchSettings:
 
 def _absolute(decoder: str | None) -> str | None:
     """A decoder path made absolute (workers may start elsewhere); a bundled name as it is."""
-    return str(Path(decoder).resolve()) if decoder is not None and not is_bundled(decoder) and Path(
-        decoder).exists() else decoder
+    if decoder is None or is_bundled(decoder) or not Path(decoder).exists():
+        return decoder
+    return str(Path(decoder).resolve())
 
 
 def _optimize_run(run: GridRun, decoder: str | None, folder: str, user: tuple[TaskSpec, ...] = (),

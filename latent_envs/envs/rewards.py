@@ -102,9 +102,9 @@ def make_reward(spec: Mapping[str, Any]) -> Reward:
     bounds = [key for key in optional if key in spec]
     if kind == "indicator" and len(bounds) != 1:
         raise ValueError(f"indicator reward needs exactly one of above/below/between, got {dict(spec)}")
+    if not isinstance(spec.get("feature", ""), str):
+        raise ValueError(f"a malformed {kind} reward (feature must name a feature): {dict(spec)}")
     try:
-        if not isinstance(spec.get("feature", ""), str):
-            raise TypeError("feature must name a feature")
         if kind == "goal":
             return Goal(float(spec["bonus"]), float(spec["action_cost"]))
         if kind == "square":

@@ -9,6 +9,7 @@ the measured performance recovery once evaluated).
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 from collections.abc import Mapping
@@ -259,13 +260,19 @@ BUNDLE = "latent_envs.pretrained"
 
 def list_pretrained() -> list[str]:
     """Names of the bundled decoders, ``<family>-<size>-<k>d`` (e.g. ``"hopper-medium-8d"``)."""
+    return list(_bundled_names())
+
+
+@functools.cache
+def _bundled_names() -> tuple[str, ...]:
+    """The bundle's folders that hold a decoder, read once: package data does not change while it runs."""
     root = resources.files(BUNDLE)
-    return sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file())
+    return tuple(sorted(d.name for d in root.iterdir() if d.is_dir() and d.joinpath(CARD).is_file()))
 
 
 def is_bundled(decoder: object) -> bool:
-    """Whether ``decoder`` is the name of a bundled decoder (a string without a path separator)."""
-    return isinstance(decoder, str) and decoder in list_pretrained()  # the exact name, on any filesystem
+    """Whether ``decoder`` is the exact name of a bundled decoder (on any filesystem's case rules)."""
+    return isinstance(decoder, str) and decoder in _bundled_names()
 
 
 def load_decoder(decoder: str | os.PathLike | Decoder) -> Decoder:
