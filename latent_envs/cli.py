@@ -267,8 +267,8 @@ def _settings_options(parser: argparse.ArgumentParser, algo: bool = True) -> Non
     parser.add_argument("--until-solved", action="store_true",
                         help="stop once the solution's evaluation reaches the task's reward_threshold")
     parser.add_argument("--refine", choices=(*REFINE, "none"),
-                        help="then go on in the decoded policy's weights (Parameter PGPE from the latent solution; "
-                        "default: the settings')")
+                        help="then go on in the decoded policy's weights: Parameter PGPE from the latent "
+                        "solution (weights) or SAC with the decoded policy as its actor (sac); default: the settings'")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,6 +8,7 @@ import pytest
 
 import latent_envs
 from latent_envs.cli import main
+from latent_envs.latent.decoder import load_decoder
 from latent_envs.optim import PAPER_SETTINGS, PGPE, SearchSettings, search_settings
 from latent_envs.optim.optimize import EVAL_SEED, optimize
 
@@ -668,6 +669,41 @@ def test_a_refined_search_runs_from_the_cli_and_a_grid_within_its_budget(tmp_pat
     assert run.name == "ReacherSpeed-default-refine-weights-seed0"
     with pytest.raises(ValueError, match="unknown refinement 'biases'"):
         GridRun("ReacherSpeed-v0", refine="biases")
+
+
+SAC_REFINED = SearchSettings(algo="cma", popsize=4, generations=1, warm_start=8, warm_steps=100, warm_top=2,
+                             warm_episodes=1, refine="sac", refine_steps=60)
+
+
+def test_the_sac_refinement_starts_from_the_decoded_policy_and_is_seeded(tmp_path):
+    """SAC's first 100 steps collect without training: 60 of them leave its actor the decoded
+    policy, read back within float32 rounding; 300 train it, the same on the same seed."""
+    pytest.importorskip("stable_baselines3")
+    task = "latent_envs/LatentMountainCarStandard-v0"
+    kept = optimize(task, seed=2, out=tmp_path / "kept", final_episodes=1, curve_episodes=0, settings=SAC_REFINED)
+    decoded = load_decoder("mountaincar-medium-2d").decode(kept.latent_code[None])[0]
+    np.testing.assert_allclose(kept.params, decoded, rtol=0, atol=1e-5)
+    assert len(kept.curve) == 1 + 1 + 1 + 1  # the warm start, one latent generation, one SAC row, the comparison
+    assert kept.curve[2]["env_steps"] - kept.curve[1]["env_steps"] == 60
+    runs = [optimize(task, seed=2, out=tmp_path / str(i), final_episodes=1, curve_episodes=0,
+                     settings=SAC_REFINED.replace(refine_steps=300)) for i in range(2)]
+    assert np.array_equal(runs[0].params, runs[1].params)
+    assert not np.allclose(runs[0].params, decoded, atol=1e-3)  # trained: another policy (it won the comparison)
+
+
+def test_the_sac_refinement_stops_within_the_budget_and_runs_from_the_cli_and_a_grid(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    task = "latent_envs/LatentMountainCarStandard-v0"
+    result = optimize(task, seed=0, out=tmp_path / "b", final_episodes=1, curve_episodes=0, budget=8_000,
+                      settings=SAC_REFINED.replace(refine_steps=100_000))
+    assert result.stopped == "budget" and 8_000 - 2 * 999 < result.env_steps <= 8_000  # SAC ran until the
+    assert result.curve[-1]["env_steps"] == result.env_steps  # comparison's two episodes would not fit
+    assert main(["optimize", task, "--generations", "1", "--warm-start", "8", "--refine", "sac", "--budget", "8000",
+                 "--final-episodes", "1", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    assert json.loads((tmp_path / "cli" / "summary.json").read_text())["settings"]["refine"] == "sac"
+    from latent_envs.distributed import GridRun
+
+    assert GridRun("MountainCarHeight-v0", refine="sac").name == "MountainCarHeight-default-refine-sac-seed0"
 
 
 def test_changed_settings_name_every_setting_that_differs_or_was_dropped():

@@ -82,6 +82,24 @@ def test_medium_policy_actions_do_not_depend_on_the_batch(family):
     assert torch.equal(module(obs[5, 0]), batch[5, 0])
 
 
+@pytest.mark.parametrize("family", ["mountaincar", "pusher"])
+def test_linear_layers_fold_the_standardisation_and_read_back(family):
+    fam = latent_envs.policy_family(family, "medium")
+    params = fam.init(3, [0])[0]
+    layers = fam.linear_layers(params)
+    assert [tuple(w.shape) for w, _ in layers] == [(o, i) for i, o in fam.layer_shapes]
+    obs = torch.from_numpy(np.random.default_rng(0).uniform(fam.spec.observation_low, fam.spec.observation_high,
+                                                            (64, fam.observation_dim)).astype(np.float32))
+    h = obs
+    for k, (w, b) in enumerate(layers):  # torch.nn.Linear on the raw observation, ELU, tanh
+        h = h @ w.T + b
+        h = torch.tanh(h) if k == len(layers) - 1 else torch.nn.functional.elu(h)
+    torch.testing.assert_close(h, fam.actions(torch.from_numpy(params)[None], obs)[0], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(fam.from_linear_layers(layers), params, rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="are not a policy of"):
+        fam.from_linear_layers(layers[:-1])
+
+
 def test_elu_is_within_6e8_of_torch_and_its_slope_is_the_derivative():
     x = torch.linspace(-20, 20, 100_001)
     y, slope = _elu_(x.clone(), slope=True)

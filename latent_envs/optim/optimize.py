@@ -11,7 +11,7 @@ algorithms and writes, into ``out``:
   episodes as one by one, at a fraction of the wall time), so the latest rows' solution return
   is NaN until their batch is scored (with ``until_solved``, every generation is scored at once);
 - ``solution.npz``: the solution's latent code, its action in the env's action space and the
-  policy weights (decoded, or refined past the decoder with ``refine="weights"``);
+  policy weights (decoded, or refined past the decoder with ``refine``);
   ``summary.json``: the run and its final ``final_episodes``-episode return;
 - with ``video``, the solution's first final-evaluation episode rendered to a GIF (or MP4).
 
@@ -26,9 +26,10 @@ start, then CMA-ES), or ``"paper"``, the paper's Latent PGPE of the family; ``al
 (:class:`latent_envs.optim.PGPE`) and ``cma`` (CMA-ES of the ``cma`` package, the settings'
 population and initial spread), both on the vector env, one batched rollout per generation;
 ``ppo`` and ``sac`` (Stable-Baselines3 on :class:`~latent_envs.LatentActionEnv`, one code per
-step, ``generations x popsize`` steps). With ``refine="weights"`` the search goes on in the
-decoded policy's weights (Parameter PGPE, see :mod:`latent_envs.optim.settings`): its generations
-continue the curve, and the solution's latent code is then where the refinement started.
+step, ``generations x popsize`` steps). With ``refine`` the search goes on in the decoded
+policy's weights (``"weights"``: Parameter PGPE; ``"sac"``: SAC with the decoded policy as its
+actor; see :mod:`latent_envs.optim.settings`): its rows continue the curve, and the solution's
+latent code is then where the refinement started.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ from ..latent.decoder import load_decoder
 from ..latent.latent_env import LatentActionEnv, LatentVectorEnv
 from ..rollout.policies import MLPPolicyFamily, play_episode
 from . import PGPE
-from .settings import ALGOS, SearchSettings, SearchSource, SettingsName, search_settings
+from .settings import ALGOS, SAC_REFINE, SearchSettings, SearchSource, SettingsName, search_settings
 
 #: what ``latent-envs optimize`` searches without an id
 QUICK_TRIAL = "latent_envs/LatentMountainCarStandard-v0"
@@ -168,8 +169,9 @@ def optimize(
             look in its half. Default: none, the settings' generations bound the search.
         until_solved: stop as soon as the curve's evaluation of the solution reaches the task's
             ``reward_threshold`` (needs one, and ``curve_episodes``).
-        refine: ``"weights"``: once the latent search ends, go on in the decoded policy's weights
-            (see :mod:`latent_envs.optim.settings`); default: the settings' (``"none"``: no refinement).
+        refine: ``"weights"`` (Parameter PGPE) or ``"sac"`` (SAC, its actor the decoded policy):
+            once the latent search ends, go on in the decoded policy's weights (see
+            :mod:`latent_envs.optim.settings`); default: the settings' (``"none"``: no refinement).
     """
     if algo is not None and algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
@@ -265,8 +267,10 @@ def optimize(
         if video is not None:
             writable_folder(Path(video).parent, "the --video folder")
         began = time.perf_counter()
+        refining = {None: 0, "weights": settings.refine_generations,
+                    "sac": -(-settings.refine_steps // (settings.popsize * horizon))}[settings.refine]
         total = (generations * (1 + settings.restarts) + (1 if warm_start else 0) + (1 if settings.restarts else 0)
-                 + (settings.refine_generations + 1 if settings.refine else 0))
+                 + (refining + 1 if settings.refine else 0))
         bar = tqdm(total=total, desc=f"{algo} on {task_id}", unit="gen",
                    disable=(not progress) if progress is not None else None)
         starts: list[np.ndarray | None] = [None]
@@ -289,8 +293,9 @@ def optimize(
             if settings.refine and stopped is None:
                 first = (seed + envs.num_envs * envs.episodes + settings.warm_start_episodes
                          + settings.selection_episodes)
-                params, stopped = _refine(envs, settings, refiner, first, functools.partial(record, weights=True),
-                                          dec.decode(code, device), ledger)
+                refine = _refine if settings.refine == "weights" else _refine_sac
+                params, stopped = refine(envs, settings, refiner, first, functools.partial(record, weights=True),
+                                         dec.decode(code, device), ledger)
         except _Stopped as stop:  # the refinement reached the threshold (every row is scored by then)
             stopped, params = stop.reason, stop.solution
         else:
@@ -497,13 +502,75 @@ def _refine(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any
         rewards = result.returns[task].mean(axis=1)
         es.tell(rewards)
         record(rewards, int(result.lengths[task].sum()), es.center.astype(np.float32))
-    refined = es.center.astype(np.float32)
     seed = first + es.generations * es.popsize * k
+    return _better(envs, settings, es.center.astype(np.float32), start, seed, record), stopped
+
+
+def _better(envs: LatentVectorEnv, settings: SearchSettings, refined: np.ndarray, start: np.ndarray, seed: int,
+            record: Record) -> np.ndarray:
+    """The better of the ``refined`` policy and its ``start`` on ``warm_episodes`` episodes from
+    ``seed`` (the same for both); one generation of the curve."""
     both = envs.evaluate_params(np.stack([refined, start]), np.array([seed, seed]), settings.warm_episodes)
-    means = both.returns[task].mean(axis=1)
+    means = both.returns[envs.task_id].mean(axis=1)
     best = refined if means[0] >= means[1] else start
-    record(means, int(both.lengths[task].sum()), best)
-    return best, stopped
+    record(means, int(both.lengths[envs.task_id].sum()), best)
+    return best
+
+
+def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any], first: int, record: Record,
+                start: np.ndarray, budget: _Budget) -> tuple[np.ndarray, str | None]:
+    """SAC (:data:`~latent_envs.optim.settings.SAC_REFINE`) on the task's plain env, seeded with
+    ``first``, its actor the decoded policy ``start``, for ``refine_steps`` env steps (fewer where
+    the budget, less the final comparison, holds fewer); a curve row every ``popsize`` episodes'
+    worth of the time limit, with the actor's policy and the returns of the training episodes
+    that ended in it. Then the actor's policy against ``start`` as :func:`_refine` compares them
+    (``pgpe`` is unused)."""
+    sb3 = _require("stable_baselines3", "stable-baselines3")
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    family, compare = envs.decoder.family, 2 * settings.warm_episodes * budget.horizon
+    steps = min(settings.refine_steps, budget.room() - compare)
+    if steps < 1:
+        return start, "budget"
+    env = family.spec.make_env(envs.task_id)
+    steps = int(steps)
+    model = sb3.SAC("MlpPolicy", env, seed=first, verbose=0, device=envs.device, **SAC_REFINE,
+                    policy_kwargs={"net_arch": list(family.hidden), "activation_fn": torch.nn.ELU})
+    actor = model.actor
+    linears = [*(m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)), actor.mu]
+    with torch.no_grad():
+        for module, (weight, bias) in zip(linears, family.linear_layers(start), strict=True):
+            module.weight.copy_(weight)
+            module.bias.copy_(bias)
+
+    def policy() -> np.ndarray:
+        return family.from_linear_layers([(m.weight, m.bias) for m in linears])
+
+    row = envs.num_envs * budget.horizon
+
+    class Rows(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.returns: list[float] = []  # of the episodes that ended since the last row
+            self.current, self.last = 0.0, 0
+
+        def _on_step(self) -> bool:
+            self.current += float(self.locals["rewards"][0])
+            if self.locals["dones"][0]:
+                self.returns.append(self.current)
+                self.current = 0.0
+            if self.num_timesteps - self.last >= row or self.num_timesteps == steps:
+                record(np.array(self.returns or [self.current]), self.num_timesteps - self.last, policy())
+                self.returns, self.last = [], self.num_timesteps
+            return True
+
+    try:
+        model.learn(total_timesteps=steps, callback=Rows())
+    finally:
+        env.close()
+    return (_better(envs, settings, policy(), start, first + 1, record),
+            "budget" if steps < settings.refine_steps else None)
 
 
 def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,

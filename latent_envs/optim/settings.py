@@ -36,6 +36,14 @@ the refinement Parameter PGPE itself, from the decoded policy instead of a rando
 refined weights are then scored against the decoded ones on ``warm_episodes`` episodes (the same
 seeds for both), and the better is the solution, so the refinement never returns a policy that
 scored below its start.
+
+With ``refine="sac"`` the search continues from the latent solution with Stable-Baselines3's SAC
+on the task's plain env, its actor the decoded policy (the same network: the input
+standardisation folded into the first layer, :meth:`~latent_envs.MLPPolicyFamily.linear_layers`),
+for ``refine_steps`` env steps, with the paper's SAC hyper-parameters (:data:`SAC_REFINE`). Where
+a behaviour lies outside the decoder's space and its reward is dense, as Mountain Car height's
+hovering, value learning finds what weight perturbations lose. The refined actor is compared
+with the decoded policy as above.
 """
 
 from __future__ import annotations
@@ -51,13 +59,16 @@ ALGOS = ("pgpe", "cma", "ppo", "sac")
 #: algorithms that start from a point, and so can be warm-started
 STARTED = ("pgpe", "cma")
 #: what a search may continue in once the latent search ends (None: nothing)
-REFINE = ("weights",)
+REFINE = ("weights", "sac")
 SETTINGS = ("default", "paper")
 SettingsName = Literal["default", "paper"]
 #: the bounds of each integer setting, ``[low, high]``: what a command line or a file may ask for
 BOUNDS = {"popsize": (2, 10_000), "generations": (1, 1_000_000), "warm_start": (0, 1_000_000),
           "warm_top": (0, 1_000_000), "warm_episodes": (1, 10_000), "restarts": (0, 1_000),
-          "refine_generations": (1, 1_000_000)}
+          "refine_generations": (1, 1_000_000), "refine_steps": (1, 1_000_000_000)}
+#: SAC's keywords in ``refine="sac"``: the paper's (appendix "Baseline Hyperparameters", SB3's
+#: defaults elsewhere) without gSDE, whose noise layer the decoded network has no place for
+SAC_REFINE = {"tau": 0.01, "train_freq": 32, "gradient_steps": 32, "ent_coef": 0.1, "buffer_size": 50_000}
 #: the largest step size or learning rate a setting may hold
 MAX_RATE = 1e3
 
@@ -87,6 +98,7 @@ class SearchSettings:
     refine: str | None = None
     refine_generations: int = 100
     refine_std: float = 0.05
+    refine_steps: int = 100_000
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -152,9 +164,12 @@ class SearchSettings:
                 "center_lr": pgpe["center_lr"] * self.refine_std / pgpe["std_init"]}
 
     def refine_episodes(self, popsize: int, episodes: int) -> int:
-        """Episodes the refinement runs at ``popsize`` (the family's PGPE population) and ``episodes``
-        per candidate, its final comparison included (none without a refinement)."""
-        return self.refine_generations * popsize * episodes + 2 * self.warm_episodes if self.refine else 0
+        """Episode seeds the refinement takes at ``popsize`` (the family's PGPE population) and
+        ``episodes`` per candidate, its final comparison included (none without a refinement; SAC
+        seeds its env once)."""
+        if not self.refine:
+            return 0
+        return (1 if self.refine == "sac" else self.refine_generations * popsize * episodes) + 2 * self.warm_episodes
 
 
 def changed_settings(ran: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:

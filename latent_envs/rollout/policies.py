@@ -158,6 +158,28 @@ class MLPPolicyFamily:
             return _MLPActions.apply(self, params, x)
         return _propagate(self.layers(params), x)
 
+    def linear_layers(self, params: np.ndarray) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """One policy ``(P,)`` as the ``(weight (out, in), bias (out,))`` of ``torch.nn.Linear``
+        layers on the raw observation: the standardisation folded into the first layer
+        (``W_1 / sigma``, ``b_1 - (mu / sigma) W_1``), as another library's MLP of the same widths,
+        ELU and a tanh output (SB3's SAC actor) holds it. :meth:`from_linear_layers` reverses it."""
+        layers = self.layers(torch.as_tensor(np.asarray(params, dtype=np.float32)).reshape(1, -1))
+        out = [(w[0].T.contiguous(), b[0, 0].clone()) for w, b in layers]
+        w, b = layers[0][0][0], layers[0][1][0, 0]
+        out[0] = ((w / self.obs_std[:, None]).T.contiguous(), b - (self.obs_mean / self.obs_std) @ w)
+        return out
+
+    def from_linear_layers(self, layers: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> np.ndarray:
+        """The ``(P,)`` float32 policy of :meth:`linear_layers`' form (``torch.nn.Linear`` weights
+        and biases, the first on the raw observation)."""
+        shapes = [(tuple(w.shape), tuple(b.shape)) for w, b in layers]
+        if shapes != [((o, i), (o,)) for i, o in self.layer_shapes]:
+            raise ValueError(f"layers of shapes {shapes} are not a policy of {self!r}")
+        flat = [(w.detach().cpu().double().T, b.detach().cpu().double()) for w, b in layers]
+        w, b = flat[0]
+        flat[0] = (w * self.obs_std.double()[:, None], b + self.obs_mean.double() @ w)
+        return torch.cat([t.reshape(-1) for pair in flat for t in pair]).float().numpy()
+
     def to_module(self, params: np.ndarray | torch.Tensor) -> PolicyModule:
         """One policy ``(P,)`` as a ``torch.nn.Module`` that runs this family's forward."""
         return PolicyModule(self, params)
