@@ -36,7 +36,7 @@ FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.M | re.S)
 OPTIONS = {
     "pretrain": ["--n", "40", "--epochs", "1"],
     "random": ["--n", "100"],
-    "grid": ["--seeds", "0", "--generations", "1", "--final-episodes", "1"],
+    "grid": ["--seeds", "0", "--generations", "1", "--final-episodes", "1", "--refine", "none"],
 }
 #: literal budgets of the Python blocks, shrunk: (page, text, replacement)
 SHRINK = [
@@ -79,16 +79,16 @@ def file_name(page: str, line: int) -> str | None:
 
 
 def tiny_budgets(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``optimize`` and ``pretrain``, wherever they are called from, run one generation and one
-    epoch; latent-space evaluations decode a coarse grid; envs outside the catalogue are profiled
-    from a few episodes."""
+    """``optimize`` and ``pretrain``, wherever they are called from, run one generation (without a
+    refinement) and one epoch; latent-space evaluations decode a coarse grid; envs outside the
+    catalogue are profiled from a few episodes."""
     optimize_module = importlib.import_module("latent_envs.optim.optimize")
     pretrain_module = importlib.import_module("latent_envs.pretraining.pretrain")
     real_optimize, real_pretrain = optimize_module.optimize, pretrain_module.pretrain
 
     def optimize(*args, **kwargs):
         bound = inspect.signature(real_optimize).bind(*args, **kwargs)
-        bound.arguments.update(generations=1, final_episodes=1, curve_episodes=0, warm_start=0)
+        bound.arguments.update(generations=1, final_episodes=1, curve_episodes=0, warm_start=0, refine="none")
         return real_optimize(*bound.args, **bound.kwargs)
 
     def pretrain(*args, **kwargs):
