@@ -293,9 +293,10 @@ def optimize(
             if settings.refine and stopped is None:
                 first = (seed + envs.num_envs * envs.episodes + settings.warm_start_episodes
                          + settings.selection_episodes)
-                refine = _refine if settings.refine == "weights" else _refine_sac
-                params, stopped = refine(envs, settings, refiner, first, functools.partial(record, weights=True),
-                                         dec.decode(code, device), ledger)
+                start, rows = dec.decode(code, device), functools.partial(record, weights=True)
+                params, stopped = (_refine(envs, settings, refiner, first, rows, start, ledger)
+                                   if settings.refine == "weights" else
+                                   _refine_sac(envs, settings, first, rows, start, ledger))
         except _Stopped as stop:  # the refinement reached the threshold (every row is scored by then)
             stopped, params = stop.reason, stop.solution
         else:
@@ -517,14 +518,13 @@ def _better(envs: LatentVectorEnv, settings: SearchSettings, refined: np.ndarray
     return best
 
 
-def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any], first: int, record: Record,
-                start: np.ndarray, budget: _Budget) -> tuple[np.ndarray, str | None]:
+def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, record: Record, start: np.ndarray,
+                budget: _Budget) -> tuple[np.ndarray, str | None]:
     """SAC (:data:`~latent_envs.optim.settings.SAC_REFINE`) on the task's plain env, seeded with
     ``first``, its actor the decoded policy ``start``, for ``refine_steps`` env steps (fewer where
     the budget, less the final comparison, holds fewer); a curve row every ``popsize`` episodes'
     worth of the time limit, with the actor's policy and the returns of the training episodes
-    that ended in it. Then the actor's policy against ``start`` as :func:`_refine` compares them
-    (``pgpe`` is unused)."""
+    that ended in it. Then the actor's policy against ``start`` as :func:`_refine` compares them."""
     sb3 = _require("stable_baselines3", "stable-baselines3")
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -534,7 +534,6 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str,
     if steps < 1:
         return start, "budget"
     env = family.spec.make_env(envs.task_id)
-    steps = int(steps)
     model = sb3.SAC("MlpPolicy", env, seed=first, verbose=0, device=envs.device, **SAC_REFINE,
                     policy_kwargs={"net_arch": list(family.hidden), "activation_fn": torch.nn.ELU})
     actor = model.actor
