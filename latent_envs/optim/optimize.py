@@ -562,7 +562,7 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
             if self.num_timesteps - self.last >= row or self.num_timesteps == steps:
                 record(np.array(self.returns or [self.current]), self.num_timesteps - self.last, policy())
                 self.returns, self.last = [], self.num_timesteps
-            return True
+            return self.num_timesteps < steps  # SB3 would finish its rollout of train_freq steps
 
     try:
         model.learn(total_timesteps=steps, callback=Rows())
