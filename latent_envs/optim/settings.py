@@ -42,8 +42,8 @@ on the task's plain env, its actor the decoded policy (the same network: the inp
 standardisation folded into the first layer, :meth:`~latent_envs.MLPPolicyFamily.linear_layers`),
 for ``refine_steps`` env steps, with the paper's SAC hyper-parameters (:data:`SAC_REFINE`). Where
 a behaviour lies outside the decoder's space and its reward is dense, as Mountain Car height's
-hovering, value learning finds what weight perturbations lose. The refined actor is compared
-with the decoded policy as above.
+hovering or Hopper forward's sustained run, value learning finds what weight perturbations lose.
+The refined actor is compared with the decoded policy as above.
 """
 
 from __future__ import annotations
