@@ -55,7 +55,7 @@ import latent_envs
 from latent_envs._io import LOCK_NAME, atomic_write, run_lock
 from latent_envs.distributed import connect, parse_seeds
 from latent_envs.optim import PAPER_SETTINGS, PGPE, search_settings
-from latent_envs.optim.optimize import EVAL_SEED, optimize
+from latent_envs.optim.optimize import EVAL_SEED, _quiet, optimize
 from latent_envs.optim.settings import changed_settings
 
 PAPER_TASKS = ("MountainCarStandard-v0", "MountainCarLeft-v0", "MountainCarSpeed-v0", "MountainCarHeight-v0",
@@ -150,8 +150,8 @@ def sb3_model(algo: str, task: str, seed: int, settings: dict) -> object:
         dim = env.action_space.shape[0]
         kwargs["action_noise"] = NormalActionNoise(np.zeros(dim), settings["action_noise_sigma"] * np.ones(dim))
     arch = {"net_arch": settings["net_arch"], "activation_fn": {"elu": torch.nn.ELU}[settings["activation"]]}
-    return getattr(sb3, algo.upper())("MlpPolicy", env, policy_kwargs=arch, seed=seed, verbose=0, device="cpu",
-                                      **kwargs)
+    return _quiet(getattr(sb3, algo.upper())("MlpPolicy", env, policy_kwargs=arch, seed=seed, verbose=0,
+                                             device="cpu", **kwargs))
 
 
 Method = Callable[[str, int, Path, float], tuple[Curve, list[float], int]]

@@ -1,7 +1,20 @@
+import tempfile
+
 import pytest
 import torch
 
 import latent_envs
+
+
+@pytest.fixture
+def no_sb3_log_folders(tmp_path, monkeypatch):
+    """The temporary directory, redirected to an empty folder in which the test must leave no
+    SB3 log folder (``SB3-<date>``, what SB3's default logger makes on every ``learn``)."""
+    folder = tmp_path / "tmp"
+    folder.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(folder))
+    yield
+    assert not list(folder.glob("SB3-*")), f"SB3 log folders left: {sorted(p.name for p in folder.glob('SB3-*'))}"
 
 
 @pytest.fixture(scope="session")

@@ -534,8 +534,8 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
     if steps < 1:
         return start, "budget"
     env = family.spec.make_env(envs.task_id)
-    model = sb3.SAC("MlpPolicy", env, seed=first, verbose=0, device=envs.device, **SAC_REFINE,
-                    policy_kwargs={"net_arch": list(family.hidden), "activation_fn": torch.nn.ELU})
+    model = _quiet(sb3.SAC("MlpPolicy", env, seed=first, verbose=0, device=envs.device, **SAC_REFINE,
+                           policy_kwargs={"net_arch": list(family.hidden), "activation_fn": torch.nn.ELU}))
     actor = model.actor
     linears = [*(m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)), actor.mu]
     with torch.no_grad():
@@ -634,6 +634,7 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
             verbose=0,
             device=envs.device,
         )
+    _quiet(model)
     obs0 = np.zeros((1,) + env.observation_space.shape, dtype=np.float32)
 
     class Recorder(BaseCallback):
@@ -658,6 +659,15 @@ def _sb3(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, 
     finally:
         env.close()
     return model.predict(obs0, deterministic=True)[0][0]
+
+
+def _quiet(model: Any) -> Any:
+    """``model`` (an SB3 algorithm) with a logger that writes nowhere: SB3's own, at ``verbose=0``,
+    makes an empty ``SB3-<date>`` folder in the temporary directory on every ``learn``."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def _require(module: str, package: str, install: str = "pip install 'latent-envs[optim]'") -> Any:
