@@ -7,14 +7,17 @@ import latent_envs
 
 
 @pytest.fixture
-def no_sb3_log_folders(tmp_path, monkeypatch):
-    """The temporary directory, redirected to an empty folder in which the test must leave no
-    SB3 log folder (``SB3-<date>``, what SB3's default logger makes on every ``learn``)."""
+def no_temp_leftovers(tmp_path, monkeypatch):
+    """The temporary directory, redirected to an empty folder that the test must leave empty (SB3's
+    default logger makes an ``SB3-<date>`` folder there on every ``learn``; Gymnasium-Robotics 1.4
+    writes each maze's MJCF file there and never removes it); torch's compile cache, which is meant
+    to stay, is let be."""
     folder = tmp_path / "tmp"
     folder.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(folder))
     yield
-    assert not list(folder.glob("SB3-*")), f"SB3 log folders left: {sorted(p.name for p in folder.glob('SB3-*'))}"
+    left = sorted(p.name for p in folder.iterdir() if not p.name.startswith("torchinductor_"))
+    assert not left, f"left in the temporary directory: {left}"
 
 
 @pytest.fixture(scope="session")

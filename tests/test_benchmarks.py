@@ -156,7 +156,7 @@ def test_a_smaller_budget_needs_its_own_folder(compare, monkeypatch):
 
 def test_an_off_policy_run_stopped_after_a_checkpoint_resumes_as_if_it_had_never_stopped(compare, tmp_path,
                                                                                           monkeypatch,
-                                                                                          no_sb3_log_folders):
+                                                                                          no_temp_leftovers):
     """SAC on Ant (MuJoCo contacts, an episode cut mid-way): learnt in checkpointed chunks, or
     stopped after its first checkpoint and resumed by a fresh model, it ends where one ``learn``
     ends, to the bit."""

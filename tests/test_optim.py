@@ -138,7 +138,7 @@ def centre_return(task, episodes):
 
 
 @pytest.mark.parametrize("algo, generations", [("cma", 3), ("sac", 3), ("ppo", 4)])
-def test_optimize_cli_runs_every_algorithm(tmp_path, algo, generations, capsys, no_sb3_log_folders):
+def test_optimize_cli_runs_every_algorithm(tmp_path, algo, generations, capsys, no_temp_leftovers):
     task = "MountainCarHeight-v0"  # the centre's car stands still (return 0); any swing scores
     out = tmp_path / algo
     assert main(["optimize", f"latent_envs/Latent{task}", "--settings", "paper", "--algo", algo,
@@ -675,7 +675,7 @@ SAC_REFINED = SearchSettings(algo="cma", popsize=4, generations=1, warm_start=8,
                              warm_episodes=1, refine="sac", refine_steps=60)
 
 
-def test_the_sac_refinement_starts_from_the_decoded_policy_and_is_seeded(tmp_path, no_sb3_log_folders):
+def test_the_sac_refinement_starts_from_the_decoded_policy_and_is_seeded(tmp_path, no_temp_leftovers):
     """SAC's first 100 steps collect without training: 60 of them leave its actor the decoded
     policy, read back within float32 rounding; 300 train it, the same on the same seed."""
     pytest.importorskip("stable_baselines3")

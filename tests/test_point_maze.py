@@ -8,7 +8,7 @@ import latent_envs
 from latent_envs.envs.point_maze import GOAL_CELL, START_CELL, PointMazeTaskEnv, maze_env
 
 
-def test_the_task_env_is_gymnasium_robotics_point_maze_step_for_step():
+def test_the_task_env_is_gymnasium_robotics_point_maze_step_for_step(no_temp_leftovers):
     ours = gym.make("latent_envs/PointMazeTopLeft-v0")
     theirs = maze_env()
     rng = np.random.default_rng(0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -29,11 +30,16 @@ MAX_SPEED = 5.0
 
 def maze_env(**kwargs: Any) -> gym.Env:
     """Gymnasium-Robotics' ``PointMaze_UMaze-v3`` through ``gym.make`` (the package is imported on
-    first use, without the notice it prints about its Adroit envs)."""
+    first use, without the notice it prints about its Adroit envs). The maze's MJCF file, which
+    Gymnasium-Robotics 1.4 writes to the temporary directory and never removes, is removed once
+    the model is loaded."""
     with contextlib.redirect_stderr(io.StringIO()):
         import gymnasium_robotics  # noqa: F401  (registers its envs)
     with compiler_warnings():
-        return gym.make(load_family(FAMILY).base_env, **kwargs)
+        env = gym.make(load_family(FAMILY).base_env, **kwargs)
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(env.unwrapped.tmp_xml_file_path)
+    return env
 
 
 class PointMazeTaskEnv(TaskEnv, MujocoDefinition, gym.Env[np.ndarray, np.ndarray], utils.EzPickle):
