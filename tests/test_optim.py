@@ -691,6 +691,46 @@ def test_the_sac_refinement_starts_from_the_decoded_policy_and_is_seeded(tmp_pat
     assert not np.allclose(runs[0].params, decoded, atol=1e-3)  # trained: another policy (it won the comparison)
 
 
+def test_the_sac_refinement_starts_at_its_action_spread_and_compares_its_best_row(tmp_path, monkeypatch,
+                                                                                   no_temp_leftovers):
+    """``refine_action_std`` is the actor's spread when SAC starts learning (SB3's is about 1);
+    ``refine_keep="best"`` adds the best row's actor to the final comparison, after the same SAC."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    import torch
+
+    from latent_envs.latent.latent_env import LatentVectorEnv
+
+    spreads, compared = [], []
+    learn, evaluate = sb3.SAC.learn, LatentVectorEnv.evaluate_params
+
+    def spy_learn(self, *args, **kwargs):
+        _, log_std, _ = self.actor.get_action_dist_params(torch.zeros(1, *self.observation_space.shape))
+        spreads.append(log_std.exp())
+        return learn(self, *args, **kwargs)
+
+    def spy_evaluate(self, params, *args, **kwargs):
+        compared.append(len(params))
+        return evaluate(self, params, *args, **kwargs)
+
+    monkeypatch.setattr(sb3.SAC, "learn", spy_learn)
+    monkeypatch.setattr(LatentVectorEnv, "evaluate_params", spy_evaluate)
+    task = "latent_envs/LatentReacherSpeed-v0"  # 50 steps an episode: a row every 200 SAC steps
+    settings = SAC_REFINED.replace(refine_steps=1_000, refine_action_std=0.2)
+    runs = {keep: optimize(task, seed=1, out=tmp_path / keep, final_episodes=1, curve_episodes=0,
+                           settings=settings.replace(refine_keep=keep)) for keep in ("last", "best")}
+    assert all(torch.allclose(s, torch.full_like(s, 0.2)) for s in spreads) and len(spreads) == 2
+    assert compared[::2] == [2, 3]  # each run's final comparison (then its final evaluation, of one policy)
+    assert runs["last"].curve[:-1] == runs["best"].curve[:-1]  # the same SAC rows
+    assert runs["best"].curve[-1]["best"] >= runs["last"].curve[-1]["best"]  # the same episodes, one policy more
+    untouched = optimize(task, seed=1, out=tmp_path / "sb3", final_episodes=1, curve_episodes=0,
+                         settings=SAC_REFINED.replace(refine_steps=1))
+    assert not torch.allclose(spreads[-1], torch.full_like(spreads[-1], 0.2)) and untouched.stopped is None
+    with pytest.raises(ValueError, match="refine_keep must be one of last, best, got 'first'"):
+        SAC_REFINED.replace(refine_keep="first")
+    with pytest.raises(ValueError, match="refine_action_std must be a finite number > 0"):
+        SAC_REFINED.replace(refine_action_std=0.0)
+
+
 def test_the_sac_refinement_stops_within_the_budget_and_runs_from_the_cli_and_a_grid(tmp_path):
     pytest.importorskip("stable_baselines3")
     task = "latent_envs/LatentMountainCarStandard-v0"

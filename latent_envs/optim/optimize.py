@@ -504,17 +504,17 @@ def _refine(envs: LatentVectorEnv, settings: SearchSettings, pgpe: dict[str, Any
         es.tell(rewards)
         record(rewards, int(result.lengths[task].sum()), es.center.astype(np.float32))
     seed = first + es.generations * es.popsize * k
-    return _better(envs, settings, es.center.astype(np.float32), start, seed, record), stopped
+    return _best(envs, settings, [es.center.astype(np.float32), start], seed, record), stopped
 
 
-def _better(envs: LatentVectorEnv, settings: SearchSettings, refined: np.ndarray, start: np.ndarray, seed: int,
-            record: Record) -> np.ndarray:
-    """The better of the ``refined`` policy and its ``start`` on ``warm_episodes`` episodes from
-    ``seed`` (the same for both); one generation of the curve."""
-    both = envs.evaluate_params(np.stack([refined, start]), np.array([seed, seed]), settings.warm_episodes)
-    means = both.returns[envs.task_id].mean(axis=1)
-    best = refined if means[0] >= means[1] else start
-    record(means, int(both.lengths[envs.task_id].sum()), best)
+def _best(envs: LatentVectorEnv, settings: SearchSettings, policies: list[np.ndarray], seed: int,
+          record: Record) -> np.ndarray:
+    """The best of ``policies`` (the refined ones, then their start) on ``warm_episodes`` episodes
+    from ``seed`` (the same for each; a tie goes to the first); one generation of the curve."""
+    scored = envs.evaluate_params(np.stack(policies), np.full(len(policies), seed), settings.warm_episodes)
+    means = scored.returns[envs.task_id].mean(axis=1)
+    best = policies[int(np.argmax(means))]
+    record(means, int(scored.lengths[envs.task_id].sum()), best)
     return best
 
 
@@ -524,12 +524,15 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
     ``first``, its actor the decoded policy ``start``, for ``refine_steps`` env steps (fewer where
     the budget, less the final comparison, holds fewer); a curve row every ``popsize`` episodes'
     worth of the time limit, with the actor's policy and the returns of the training episodes
-    that ended in it. Then the actor's policy against ``start`` as :func:`_refine` compares them."""
+    that ended in it. The actor's Gaussian starts at ``refine_action_std`` where it is set. Then
+    the actor's last policy (with ``refine_keep="best"`` also that of the row whose training
+    episodes scored best, where it is another) against ``start``, as :func:`_refine` compares them."""
     sb3 = _require("stable_baselines3", "stable-baselines3")
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    family, compare = envs.decoder.family, 2 * settings.warm_episodes * budget.horizon
+    keep = 2 if settings.refine_keep == "best" else 1
+    family, compare = envs.decoder.family, (keep + 1) * settings.warm_episodes * budget.horizon
     steps = min(settings.refine_steps, budget.room() - compare)
     if steps < 1:
         return start, "budget"
@@ -542,6 +545,9 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
         for module, (weight, bias) in zip(linears, family.linear_layers(start), strict=True):
             module.weight.copy_(weight)
             module.bias.copy_(bias)
+        if settings.refine_action_std is not None:  # log_std is a linear head: a constant spread to start
+            actor.log_std.weight.zero_()
+            actor.log_std.bias.fill_(math.log(settings.refine_action_std))
 
     def policy() -> np.ndarray:
         return family.from_linear_layers([(m.weight, m.bias) for m in linears])
@@ -553,6 +559,7 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
             super().__init__()
             self.returns: list[float] = []  # of the episodes that ended since the last row
             self.current, self.last = 0.0, 0
+            self.best: tuple[float, np.ndarray] | None = None  # the best row's mean and its policy
 
         def _on_step(self) -> bool:
             self.current += float(self.locals["rewards"][0])
@@ -560,16 +567,21 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
                 self.returns.append(self.current)
                 self.current = 0.0
             if self.num_timesteps - self.last >= row or self.num_timesteps == steps:
-                record(np.array(self.returns or [self.current]), self.num_timesteps - self.last, policy())
+                returns, now = np.array(self.returns or [self.current]), policy()
+                if self.best is None or returns.mean() > self.best[0]:
+                    self.best = (float(returns.mean()), now)
+                record(returns, self.num_timesteps - self.last, now)
                 self.returns, self.last = [], self.num_timesteps
             return self.num_timesteps < steps  # SB3 would finish its rollout of train_freq steps
 
+    rows = Rows()
     try:
-        model.learn(total_timesteps=steps, callback=Rows())
+        model.learn(total_timesteps=steps, callback=rows)
     finally:
         env.close()
-    return (_better(envs, settings, policy(), start, first + 1, record),
-            "budget" if steps < settings.refine_steps else None)
+    last = policy()
+    kept = [last] if keep == 1 or rows.best is None or np.array_equal(rows.best[1], last) else [last, rows.best[1]]
+    return _best(envs, settings, [*kept, start], first + 1, record), "budget" if steps < settings.refine_steps else None
 
 
 def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,

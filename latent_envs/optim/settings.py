@@ -43,7 +43,12 @@ standardisation folded into the first layer, :meth:`~latent_envs.MLPPolicyFamily
 for ``refine_steps`` env steps, with the paper's SAC hyper-parameters (:data:`SAC_REFINE`). Where
 a behaviour lies outside the decoder's space and its reward is dense, as Mountain Car height's
 hovering or Hopper forward's sustained run, value learning finds what weight perturbations lose.
-The refined actor is compared with the decoded policy as above.
+The refined actor is compared with the decoded policy as above. SB3 starts the actor's Gaussian
+(before the tanh) at a spread of about 1, which on a balance task such as Hopper jump makes the
+decoded policy's first episodes those of a random one; ``refine_action_std`` starts it at that
+spread instead. An actor's score can swing by hundreds within a few thousand steps of SAC:
+with ``refine_keep="best"`` the actor of the curve row whose training episodes scored best is
+compared with the decoded policy too (on the same episodes), beside the last one.
 """
 
 from __future__ import annotations
@@ -60,6 +65,8 @@ ALGOS = ("pgpe", "cma", "ppo", "sac")
 STARTED = ("pgpe", "cma")
 #: what a search may continue in once the latent search ends (None: nothing)
 REFINE = ("weights", "sac")
+#: which of SAC's actors a refinement compares with its start: the last, or the last and the best row's
+KEEP = ("last", "best")
 SETTINGS = ("default", "paper")
 SettingsName = Literal["default", "paper"]
 #: the bounds of each integer setting, ``[low, high]``: what a command line or a file may ask for
@@ -99,12 +106,19 @@ class SearchSettings:
     refine_generations: int = 100
     refine_std: float = 0.05
     refine_steps: int = 100_000
+    refine_action_std: float | None = None
+    refine_keep: str = "last"
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
         for name, (low, high) in BOUNDS.items():
             object.__setattr__(self, name, check_integer(name, getattr(self, name), low, high + 1))
+        if self.refine_action_std is not None:
+            object.__setattr__(self, "refine_action_std", check_number("refine_action_std", self.refine_action_std,
+                                                                       high=MAX_RATE))
+        if self.refine_keep not in KEEP:
+            raise ValueError(f"refine_keep must be one of {', '.join(KEEP)}, got {self.refine_keep!r}")
         for name in ("warm_steps", "search_steps"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, check_integer(name, getattr(self, name), 1, 1_000_001))
