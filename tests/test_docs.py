@@ -47,6 +47,7 @@ SHRINK = [
     ("docs/ray.md", "n=100_000", "n=40"),
     ("docs/any-env.md", "n=10_000", "n=40"),
     ("docs/any-env.md", "indices=range(256)", "indices=range(8)"),
+    ("docs/optimization.md", "for s in range(10)]", "for s in range(2)]"),
 ]
 #: commands shown but not run: installs, the development tools (CI runs them), placeholders, a cluster
 SKIP = ("pip ", "python -m ", "latent-envs grid ... ")
