@@ -531,8 +531,8 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    keep = 2 if settings.refine_keep == "best" else 1
-    family, compare = envs.decoder.family, (keep + 1) * settings.warm_episodes * budget.horizon
+    compared = 3 if settings.refine_keep == "best" else 2  # the policies of the final comparison, at most
+    family, compare = envs.decoder.family, compared * settings.warm_episodes * budget.horizon
     steps = min(settings.refine_steps, budget.room() - compare)
     if steps < 1:
         return start, "budget"
@@ -579,9 +579,11 @@ def _refine_sac(envs: LatentVectorEnv, settings: SearchSettings, first: int, rec
         model.learn(total_timesteps=steps, callback=rows)
     finally:
         env.close()
-    last = policy()
-    kept = [last] if keep == 1 or rows.best is None or np.array_equal(rows.best[1], last) else [last, rows.best[1]]
-    return _best(envs, settings, [*kept, start], first + 1, record), "budget" if steps < settings.refine_steps else None
+    refined = [policy()]
+    if settings.refine_keep == "best" and rows.best is not None and not np.array_equal(rows.best[1], refined[0]):
+        refined.append(rows.best[1])
+    return (_best(envs, settings, [*refined, start], first + 1, record),
+            "budget" if steps < settings.refine_steps else None)
 
 
 def _pgpe(algo: str, envs: LatentVectorEnv, settings: SearchSettings, seed: int, record: Record,
